@@ -1,0 +1,477 @@
+"""The SOS-to-SDP layer: polynomial decision variables, SOS constraints, solve.
+
+This module knows nothing of control.  A polynomial whose coefficients are affine
+in decision variables is an :class:`AffinePoly` (a constant vector plus one sparse
+matrix per decision block).  ``p is SOS`` becomes ONE PSD Gram block ``Q`` on a
+Newton-polytope-pruned monomial basis ``m`` and ONE vectorized sparse equality
+``A vec(Q) = coef(p)``.  cvxpy is imported lazily (it costs about a second).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from .poly import Poly, combine_terms, graded_order, monomials_of_degree
+
+#: The normalized solver statuses.
+STATUSES = (
+    "optimal",
+    "optimal_inaccurate",
+    "infeasible",
+    "unbounded",
+    "numerical_error",
+    "iteration_limit",
+    "solver_crash",
+)
+
+_CVXPY_STATUS = {
+    "optimal": "optimal",
+    "optimal_inaccurate": "optimal_inaccurate",
+    "infeasible": "infeasible",
+    "infeasible_inaccurate": "infeasible",
+    "unbounded": "unbounded",
+    "unbounded_inaccurate": "unbounded",
+    "user_limit": "iteration_limit",
+    "solver_error": "numerical_error",
+}
+
+SOLVED = ("optimal", "optimal_inaccurate")
+
+
+def _unique_rows(exps: np.ndarray, nvars: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted unique exponent rows and, for every input row, its index among them."""
+    exps = np.asarray(exps, dtype=np.int64).reshape(-1, nvars)
+    if exps.shape[0] == 0:
+        return exps, np.zeros(0, dtype=np.int64)
+    uniq, inv = np.unique(exps, axis=0, return_inverse=True)
+    order = graded_order(uniq)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return uniq[order], rank[inv.reshape(-1)]
+
+
+@dataclass
+class AffinePoly:
+    """``p(x) = sum_i (const_i + sum_k lin_k[i, :] @ vec(var_k)) x^exps_i``.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Variable names.
+    exps : ndarray, shape (N, n)
+        Sorted unique exponents.
+    const : ndarray, shape (N,)
+        The part that does not depend on decision variables.
+    lin : dict of int to scipy.sparse matrix (N x size_k)
+        The linear part, per decision block id.
+    """
+
+    names: tuple[str, ...]
+    exps: np.ndarray
+    const: np.ndarray
+    lin: dict[int, sp.csr_matrix] = field(default_factory=dict)
+
+    @classmethod
+    def from_poly(cls, p: Poly) -> AffinePoly:
+        return cls(p.names, p.exps.copy(), p.coefs.astype(float).copy(), {})
+
+    @property
+    def nvars(self) -> int:
+        return len(self.names)
+
+    def _remap(self, src: np.ndarray, dst_exps: np.ndarray, weights: np.ndarray) -> AffinePoly:
+        """Send row ``src[t]`` with weight ``weights[t]`` to monomial ``dst_exps[t]``."""
+        uniq, inv = _unique_rows(dst_exps, self.nvars)
+        T = sp.csr_matrix((weights, (inv, src)), shape=(uniq.shape[0], self.exps.shape[0]))
+        return AffinePoly(self.names, uniq, T @ self.const, {k: (T @ M).tocsr() for k, M in self.lin.items()})
+
+    def __add__(self, other: AffinePoly | Poly | float) -> AffinePoly:
+        o = _lift(other, self.names)
+        exps = np.vstack([self.exps, o.exps])
+        uniq, inv = _unique_rows(exps, self.nvars)
+        n1 = self.exps.shape[0]
+        T1 = sp.csr_matrix((np.ones(n1), (inv[:n1], np.arange(n1))), shape=(uniq.shape[0], n1))
+        n2 = o.exps.shape[0]
+        T2 = sp.csr_matrix((np.ones(n2), (inv[n1:], np.arange(n2))), shape=(uniq.shape[0], n2))
+        lin: dict[int, sp.csr_matrix] = {}
+        for k in set(self.lin) | set(o.lin):
+            parts = []
+            if k in self.lin:
+                parts.append(T1 @ self.lin[k])
+            if k in o.lin:
+                parts.append(T2 @ o.lin[k])
+            lin[k] = sum(parts[1:], parts[0]).tocsr()
+        return AffinePoly(self.names, uniq, T1 @ self.const + T2 @ o.const, lin)
+
+    __radd__ = __add__
+
+    def __neg__(self) -> AffinePoly:
+        return self * -1.0
+
+    def __sub__(self, other: AffinePoly | Poly | float) -> AffinePoly:
+        return self + (-_lift(other, self.names))
+
+    def __rsub__(self, other: AffinePoly | Poly | float) -> AffinePoly:
+        return _lift(other, self.names) + (-self)
+
+    def __mul__(self, other: Poly | float) -> AffinePoly:
+        if isinstance(other, AffinePoly):
+            raise TypeError("the product of two decision polynomials is not affine")
+        if not isinstance(other, Poly):
+            c = float(other)
+            return AffinePoly(self.names, self.exps, self.const * c, {k: M * c for k, M in self.lin.items()})
+        q = other.to_float() if other.is_exact else other
+        N, K = self.exps.shape[0], q.nterms
+        src = np.repeat(np.arange(N), K)
+        dst = (self.exps[:, None, :] + q.exps[None, :, :]).reshape(-1, self.nvars)
+        w = np.tile(q.coefs, N)
+        return self._remap(src, dst, w)
+
+    __rmul__ = __mul__
+
+    def diff(self, j: int) -> AffinePoly:
+        mask = self.exps[:, j] > 0
+        src = np.nonzero(mask)[0]
+        dst = self.exps[mask].copy()
+        w = dst[:, j].astype(float)
+        dst[:, j] -= 1
+        return self._remap(src, dst, w)
+
+    def lie(self, field_: list[Poly]) -> AffinePoly:
+        """``dp/dx . field`` for a fixed polynomial vector field."""
+        acc = AffinePoly.from_poly(Poly.zero(self.names))
+        for j, fj in enumerate(field_):
+            if fj.nterms:
+                acc = acc + self.diff(j) * fj
+        return acc
+
+    def support_mask(self, tol: float = 0.0) -> np.ndarray:
+        """Rows that can be nonzero (a nonzero constant or any linear dependence)."""
+        mask = np.abs(self.const) > tol
+        for M in self.lin.values():
+            mask |= np.asarray(abs(M).sum(axis=1)).reshape(-1) > 0
+        return mask
+
+    def degree(self) -> int:
+        m = self.support_mask()
+        return int(self.exps[m].sum(axis=1).max()) if m.any() else -1
+
+
+def _lift(p: AffinePoly | Poly | float, names: tuple[str, ...]) -> AffinePoly:
+    if isinstance(p, AffinePoly):
+        return p
+    if isinstance(p, Poly):
+        return AffinePoly.from_poly(p)
+    return AffinePoly.from_poly(Poly.constant(names, float(p)))
+
+
+# ---------------------------------------------------------------- Gram bases
+
+
+def _in_hull(points: np.ndarray, target: np.ndarray) -> bool:
+    """Is ``target`` a convex combination of the rows of ``points``? (one small LP)"""
+    from scipy.optimize import linprog
+
+    k = points.shape[0]
+    A_eq = np.vstack([points.T.astype(float), np.ones((1, k))])
+    b_eq = np.concatenate([target.astype(float), [1.0]])
+    res = linprog(np.zeros(k), A_eq=A_eq, b_eq=b_eq, bounds=(0, None), method="highs")
+    return bool(res.status == 0)
+
+
+def newton_basis(support: np.ndarray, nvars: int) -> np.ndarray:
+    """Gram basis for a polynomial with the given (possible) support.
+
+    Monomials of degree ``ceil(mindeg/2) .. floor(maxdeg/2)`` whose double lies in the
+    Newton polytope of the support, then iteratively without monomials whose diagonal
+    Gram entry is forced to zero (``2m`` outside the support and not a sum of two other
+    basis monomials) — e.g. the constant when ``p(0) = 0``.
+    """
+    support = np.asarray(support, dtype=np.int64).reshape(-1, nvars)
+    if support.shape[0] == 0:
+        return np.zeros((0, nvars), dtype=np.int64)
+    degs = support.sum(axis=1)
+    cand = monomials_of_degree(nvars, math.ceil(degs.min() / 2), int(degs.max()) // 2)
+    lo, hi = support.min(axis=0), support.max(axis=0)
+    cand = cand[np.all((2 * cand >= lo) & (2 * cand <= hi), axis=1)]
+    supp_set = {tuple(r) for r in support.tolist()}
+    keep = []
+    for row in cand:
+        dbl = tuple((2 * row).tolist())
+        keep.append(dbl in supp_set or _in_hull(support, 2 * row))
+    basis = cand[np.array(keep, dtype=bool)] if cand.shape[0] else cand
+    while basis.shape[0]:
+        rows = [tuple(r) for r in basis.tolist()]
+        sums: dict[tuple[int, ...], int] = {}
+        for i in range(len(rows)):
+            for j in range(i + 1, len(rows)):
+                s = tuple(a + b for a, b in zip(rows[i], rows[j]))
+                sums[s] = sums.get(s, 0) + 1
+        drop = [
+            i for i, r in enumerate(rows) if tuple(2 * v for v in r) not in supp_set and tuple(2 * v for v in r) not in sums
+        ]
+        if not drop:
+            break
+        basis = np.delete(basis, drop, axis=0)
+    return basis
+
+
+def gram_map(basis: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
+    """Monomials of ``m' Q m`` and the sparse map ``A`` with ``coef = A @ vec(Q)`` (column-major vec)."""
+    k, n = basis.shape
+    pairs = (basis[:, None, :] + basis[None, :, :]).transpose(1, 0, 2).reshape(-1, n)  # index i + j*k
+    uniq, inv = _unique_rows(pairs, n)
+    A = sp.csr_matrix((np.ones(k * k), (inv, np.arange(k * k))), shape=(uniq.shape[0], k * k))
+    return uniq, A
+
+
+# ---------------------------------------------------------------- records
+
+
+@dataclass
+class GramRecord:
+    """One SOS term of a solved program: ``p = m' Q m`` on ``basis``."""
+
+    name: str
+    basis: np.ndarray
+    gram: np.ndarray
+    residual: float = 0.0
+    min_eig: float = 0.0
+
+    @property
+    def size(self) -> int:
+        return int(self.basis.shape[0])
+
+
+@dataclass
+class SOSResult:
+    """Outcome of :meth:`SOSProgram.solve`."""
+
+    status: str
+    solver: str
+    objective: float | None = None
+    iterations: int | None = None
+    formulate_time: float = 0.0
+    compile_time: float = 0.0
+    solve_time: float = 0.0
+    message: str = ""
+    grams: dict[str, GramRecord] = field(default_factory=dict)
+    values: dict[int, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status in SOLVED
+
+    def value(self, p: AffinePoly) -> Poly:
+        """The polynomial ``p`` at the solution."""
+        c = p.const.astype(float).copy()
+        for k, M in p.lin.items():
+            c = c + M @ self.values[k]
+        return Poly(p.names, p.exps, c)
+
+    def scalar(self, p: AffinePoly) -> float:
+        v = self.value(p)
+        return float(v.coefs[0]) if v.nterms else 0.0
+
+
+@dataclass
+class _SOSConstraint:
+    name: str
+    poly: AffinePoly
+    basis: np.ndarray
+    block: int | None
+    margin: float
+
+
+# ---------------------------------------------------------------- the program
+
+
+class SOSProgram:
+    """An SOS program: polynomial decision variables, SOS and equality constraints, an objective.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The indeterminates.
+    """
+
+    def __init__(self, names: tuple[str, ...] | list[str]) -> None:
+        import cvxpy as cp
+
+        self._cp = cp
+        self.names = tuple(names)
+        self._vars: list[Any] = []  # cvxpy variables, one per block
+        self._sos: list[_SOSConstraint] = []
+        self._multipliers: dict[str, tuple[int, np.ndarray]] = {}
+        self._eqs: list[tuple[str, AffinePoly]] = []
+        self._extra: list[Any] = []
+        self._objective: Any = None
+        self._t0 = time.perf_counter()
+
+    # -------------------------------------------------------- variables
+    def _block(self, var: Any) -> int:
+        self._vars.append(var)
+        return len(self._vars) - 1
+
+    def variable_vector(self, p: AffinePoly) -> Any:
+        """cvxpy expression of the coefficient vector of ``p``."""
+        cp = self._cp
+        expr: Any = p.const
+        for k, M in p.lin.items():
+            var = self._vars[k]
+            v = cp.vec(var, order="F") if len(var.shape) == 2 else var
+            expr = expr + M @ v
+        return expr
+
+    def new_poly(self, monomials: np.ndarray, name: str = "") -> AffinePoly:
+        """A polynomial with free coefficients on the given monomials."""
+        mons = np.asarray(monomials, dtype=np.int64).reshape(-1, len(self.names))
+        mons = mons[graded_order(mons)]
+        k = self._block(self._cp.Variable(mons.shape[0], name=name or None))
+        return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), {k: sp.identity(mons.shape[0], format="csr")})
+
+    def new_scalar(self, name: str = "", nonneg: bool = False) -> AffinePoly:
+        """A scalar decision variable as a constant polynomial."""
+        k = self._block(self._cp.Variable(1, name=name or None, nonneg=nonneg))
+        return AffinePoly(self.names, np.zeros((1, len(self.names)), dtype=np.int64), np.zeros(1), {k: sp.identity(1, format="csr")})
+
+    def new_sos(self, basis: np.ndarray, name: str) -> AffinePoly:
+        """An SOS polynomial ``m' Q m`` (Q PSD) on the given basis, e.g. an S-procedure multiplier."""
+        basis = np.asarray(basis, dtype=np.int64).reshape(-1, len(self.names))
+        basis = basis[graded_order(basis)]
+        k = basis.shape[0]
+        blk = self._block(self._cp.Variable((k, k), PSD=True, name=name))
+        mons, A = gram_map(basis)
+        self._multipliers[name] = (blk, basis)
+        return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), {blk: A})
+
+    # -------------------------------------------------------- constraints
+    def add_sos(self, p: AffinePoly | Poly, name: str, margin: float = 0.0) -> np.ndarray:
+        """Constrain ``p`` to be SOS, with Gram matrix ``Q >= margin * I``. Returns the basis."""
+        cp = self._cp
+        p = _lift(p, self.names)
+        mask = p.support_mask()
+        basis = newton_basis(p.exps[mask], len(self.names))
+        k = basis.shape[0]
+        if k == 0:
+            self._eqs.append((name, p))
+            self._sos.append(_SOSConstraint(name, p, basis, None, margin))
+            return basis
+        mons, A = gram_map(basis)
+        # union of the Gram monomials and the support of p: rows of p outside the Gram
+        # monomials are forced to zero by rows of zeros in A.
+        allm = np.vstack([mons, p.exps])
+        uniq, inv = _unique_rows(allm, len(self.names))
+        nm = mons.shape[0]
+        E1 = sp.csr_matrix((np.ones(nm), (inv[:nm], np.arange(nm))), shape=(uniq.shape[0], nm))
+        E2 = sp.csr_matrix((np.ones(p.exps.shape[0]), (inv[nm:], np.arange(p.exps.shape[0]))), shape=(uniq.shape[0], p.exps.shape[0]))
+        AQ = (E1 @ A).tocsr()
+        blk = self._block(cp.Variable((k, k), PSD=True, name=name))
+        lhs = AQ @ cp.vec(self._vars[blk], order="F")
+        rhs_const = E2 @ p.const - margin * (AQ @ np.eye(k).reshape(-1, order="F"))
+        rhs: Any = rhs_const
+        for kk, M in p.lin.items():
+            var = self._vars[kk]
+            v = cp.vec(var, order="F") if len(var.shape) == 2 else var
+            rhs = rhs + (E2 @ M) @ v
+        self._extra.append(lhs == rhs)
+        self._sos.append(_SOSConstraint(name, p, basis, blk, margin))
+        return basis
+
+    def add_equality(self, p: AffinePoly, name: str = "") -> None:
+        """Constrain every coefficient of ``p`` to zero."""
+        self._eqs.append((name, p))
+
+    def add_constraint(self, constraint: Any) -> None:
+        """A raw cvxpy constraint over expressions from :meth:`variable_vector`."""
+        self._extra.append(constraint)
+
+    def minimize(self, expr: Any) -> None:
+        self._objective = expr
+
+    def linear(self, p: AffinePoly, weights: np.ndarray) -> Any:
+        """``weights @ coef(p)`` as a cvxpy expression."""
+        return weights @ self.variable_vector(p)
+
+    # -------------------------------------------------------- solve
+    def gram_sizes(self) -> list[int]:
+        return [int(c.basis.shape[0]) for c in self._sos]
+
+    def solve(self, solver: str = "clarabel", settings: dict[str, Any] | None = None) -> SOSResult:
+        """Solve; never raises for solver failures: the status says what happened."""
+        cp = self._cp
+        cons = list(self._extra)
+        for _, p in self._eqs:
+            if p.exps.shape[0]:
+                cons.append(self.variable_vector(p) == 0)
+        obj = cp.Minimize(self._objective if self._objective is not None else 0)
+        prob = cp.Problem(obj, cons)
+        formulate = time.perf_counter() - self._t0
+        name = solver.upper()
+        res = SOSResult(status="solver_crash", solver=solver.lower(), formulate_time=formulate)
+        t1 = time.perf_counter()
+        try:
+            prob.solve(solver=name, **(settings or {}))
+        except cp.error.SolverError as exc:
+            res.status, res.message = "numerical_error", str(exc)
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except BaseException as exc:  # noqa: BLE001 - pyo3 PanicException is a BaseException
+            res.status, res.message = "solver_crash", f"{type(exc).__name__}: {exc}"
+        else:
+            res.status = _CVXPY_STATUS.get(str(prob.status), "numerical_error")
+        wall = time.perf_counter() - t1
+        stats = getattr(prob, "solver_stats", None)
+        if stats is not None and stats.solve_time is not None:
+            res.solve_time = float(stats.solve_time)
+            res.iterations = stats.num_iters
+        res.compile_time = max(wall - res.solve_time, 0.0)
+        if not res.ok:
+            return res
+        if any(v.value is None for v in self._vars):
+            res.status, res.message = "numerical_error", "solver returned no primal values"
+            return res
+        res.objective = float(prob.value) if prob.value is not None else None
+        for k, v in enumerate(self._vars):
+            res.values[k] = np.asarray(v.value, dtype=float).reshape(-1, order="F")
+        for c in self._sos:
+            if c.block is None:
+                res.grams[c.name] = GramRecord(c.name, c.basis, np.zeros((0, 0)), _max_abs(res.value(c.poly).coefs))
+                continue
+            k = c.basis.shape[0]
+            Q = res.values[c.block].reshape(k, k, order="F")
+            Q = 0.5 * (Q + Q.T) + c.margin * np.eye(k)
+            res.grams[c.name] = _gram_record(c.name, c.basis, Q, res.value(c.poly))
+        for mname, (blk, basis) in self._multipliers.items():
+            k = basis.shape[0]
+            Q = res.values[blk].reshape(k, k, order="F")
+            Q = 0.5 * (Q + Q.T)
+            res.grams[mname] = _gram_record(mname, basis, Q, None)
+        return res
+
+
+def _max_abs(x: np.ndarray) -> float:
+    return float(np.max(np.abs(x))) if x.size else 0.0
+
+
+def _gram_record(name: str, basis: np.ndarray, Q: np.ndarray, p: Poly | None) -> GramRecord:
+    min_eig = float(np.linalg.eigvalsh(Q).min()) if Q.size else 0.0
+    resid = 0.0
+    if p is not None:
+        resid = _max_abs((gram_poly(basis, Q, p.names) - p).coefs)
+    return GramRecord(name, basis, Q, resid, min_eig)
+
+
+def gram_poly(basis: np.ndarray, Q: np.ndarray, names: tuple[str, ...]) -> Poly:
+    """The polynomial ``m' Q m`` (float or exact, following the dtype of ``Q``)."""
+    k, n = basis.shape
+    pairs = (basis[:, None, :] + basis[None, :, :]).reshape(-1, n)
+    coefs = np.asarray(Q).reshape(-1)
+    e, c = combine_terms(pairs, coefs.astype(object) if coefs.dtype == object else coefs.astype(float), n)
+    return Poly(names, e, c, canonical=True)

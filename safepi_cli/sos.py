@@ -308,7 +308,7 @@ class SOSProgram:
         self.names = tuple(names)
         self._vars: list[Any] = []  # cvxpy variables, one per block
         self._sos: list[_SOSConstraint] = []
-        self._multipliers: dict[str, tuple[int, np.ndarray]] = {}
+        self._multipliers: dict[str, tuple[int, np.ndarray, float]] = {}
         self._eqs: list[tuple[str, AffinePoly]] = []
         self._extra: list[Any] = []
         self._objective: Any = None
@@ -341,15 +341,16 @@ class SOSProgram:
         k = self._block(self._cp.Variable(1, name=name or None, nonneg=nonneg))
         return AffinePoly(self.names, np.zeros((1, len(self.names)), dtype=np.int64), np.zeros(1), {k: sp.identity(1, format="csr")})
 
-    def new_sos(self, basis: np.ndarray, name: str) -> AffinePoly:
-        """An SOS polynomial ``m' Q m`` (Q PSD) on the given basis, e.g. an S-procedure multiplier."""
+    def new_sos(self, basis: np.ndarray, name: str, margin: float = 0.0) -> AffinePoly:
+        """An SOS polynomial ``m' Q m`` (``Q >= margin * I``) on the given basis, e.g. an S-procedure multiplier."""
         basis = np.asarray(basis, dtype=np.int64).reshape(-1, len(self.names))
         basis = basis[graded_order(basis)]
         k = basis.shape[0]
         blk = self._block(self._cp.Variable((k, k), PSD=True, name=name))
         mons, A = gram_map(basis)
-        self._multipliers[name] = (blk, basis)
-        return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), {blk: A})
+        self._multipliers[name] = (blk, basis, margin)
+        const = margin * (A @ np.eye(k).reshape(-1, order="F"))
+        return AffinePoly(self.names, mons, const, {blk: A})
 
     # -------------------------------------------------------- constraints
     def add_sos(self, p: AffinePoly | Poly, name: str, margin: float = 0.0) -> np.ndarray:
@@ -448,10 +449,10 @@ class SOSProgram:
             Q = res.values[c.block].reshape(k, k, order="F")
             Q = 0.5 * (Q + Q.T) + c.margin * np.eye(k)
             res.grams[c.name] = _gram_record(c.name, c.basis, Q, res.value(c.poly))
-        for mname, (blk, basis) in self._multipliers.items():
+        for mname, (blk, basis, margin) in self._multipliers.items():
             k = basis.shape[0]
             Q = res.values[blk].reshape(k, k, order="F")
-            Q = 0.5 * (Q + Q.T)
+            Q = 0.5 * (Q + Q.T) + margin * np.eye(k)
             res.grams[mname] = _gram_record(mname, basis, Q, None)
         return res
 

@@ -1,0 +1,218 @@
+"""The certificates C1..C6 of DESIGN.md section 2 and their records.
+
+Each certificate kind is one small class whose docstring states the identity it proves
+and whose :meth:`polynomial` rebuilds, from the problem and the stored iterate, the
+polynomial that must be SOS.  With exact inputs (``Poly.exact()``) the rebuild is exact:
+this is what :mod:`safepi_cli.verify` recomputes instead of trusting a stored field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .poly import Poly, lie_derivative, quadratic_form
+from .sos import GramRecord, gram_poly
+
+
+@dataclass
+class Context:
+    """Everything a certificate identity refers to (exact or float polynomials).
+
+    ``F`` is the closed-loop vector field ``f + g u``; ``uRu`` is ``u' R u``.
+    """
+
+    names: tuple[str, ...]
+    F: list[Poly] | None = None
+    q: Poly | None = None
+    uRu: Poly | None = None
+    V: Poly | None = None
+    V_prev: Poly | None = None
+    h: Poly | None = None
+    Z: Poly | None = None
+    delta: Any = 0
+    eps_V: Any = 0
+    eps_h: Any = 0
+    unsafe: list[list[Poly]] = field(default_factory=list)
+    initial: list[Poly] = field(default_factory=list)
+
+
+@dataclass
+class CertRecord:
+    """A solved certificate: its kind, the SOS term and the multipliers with Gram matrices."""
+
+    kind: str
+    name: str
+    claim: str
+    sos: GramRecord
+    multipliers: dict[str, GramRecord] = field(default_factory=dict)
+    data: dict[str, Any] = field(default_factory=dict)
+    solver: dict[str, Any] = field(default_factory=dict)
+
+    def multiplier_poly(self, key: str, exact: bool) -> Poly:
+        g = self.multipliers[key]
+        Q = _exact_matrix(g.gram) if exact else g.gram
+        return gram_poly(g.basis, Q, self.names)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.data["names"])
+
+
+def _exact_matrix(Q: np.ndarray) -> np.ndarray:
+    from fractions import Fraction
+
+    out = np.empty(Q.shape, dtype=object)
+    for idx, v in np.ndenumerate(Q):
+        out[idx] = Fraction(float(v))
+    return out
+
+
+def _mult(rec: CertRecord, key: str, exact: bool, names: tuple[str, ...]) -> Poly:
+    if key not in rec.multipliers:
+        return Poly.zero(names, exact)
+    g = rec.multipliers[key]
+    Q = _exact_matrix(g.gram) if exact else g.gram
+    return gram_poly(g.basis, Q, names)
+
+
+class Certificate:
+    """Base class: ``polynomial(ctx, rec)`` must be SOS; multipliers must be PSD."""
+
+    kind = ""
+    title = ""
+
+    @classmethod
+    def polynomial(cls, ctx: Context, rec: CertRecord, exact: bool = True) -> Poly:  # pragma: no cover
+        raise NotImplementedError
+
+
+class C1Value(Certificate):
+    """C1 value: ``V - eps_V |x|^2 = m' Q m`` with ``Q >= 0`` and ``V(0) = 0``.
+
+    Proves V positive definite (``V(x) >= eps_V |x|^2``).
+    """
+
+    kind, title = "C1", "value"
+
+    @classmethod
+    def polynomial(cls, ctx: Context, rec: CertRecord, exact: bool = True) -> Poly:
+        sq = Poly.zero(ctx.names, exact)
+        for j in range(len(ctx.names)):
+            xj = Poly.variable(ctx.names, ctx.names[j])
+            sq = sq + xj * xj
+        return ctx.V - sq * ctx.eps_V
+
+
+class C2Performance(Certificate):
+    """C2 performance: ``-dV/dx (f + g u) - q - u'Ru + delta - sigma_P h = m' Q m``, sigma_P SOS.
+
+    Proves ``dV/dt <= -q - u'Ru + delta`` on ``{h >= 0}``; with delta = 0 and C4, C1:
+    ``J(x0, u) <= V(x0)`` for every x0 in the safe set.  Without unsafe sets sigma_P = 0 (global).
+    """
+
+    kind, title = "C2", "performance"
+
+    @classmethod
+    def polynomial(cls, ctx: Context, rec: CertRecord, exact: bool = True) -> Poly:
+        p = -lie_derivative(ctx.V, ctx.F) - ctx.q - ctx.uRu + ctx.delta
+        if "sigma_P" in rec.multipliers:
+            p = p - _mult(rec, "sigma_P", exact, ctx.names) * ctx.h
+        return p
+
+
+class C3Improvement(Certificate):
+    """C3 improvement: ``V_prev - V - sigma_M h = m' Q m`` (sigma_M = 0 when global).
+
+    Proves ``V <= V_prev`` (on ``{h >= 0}`` when localized).
+    """
+
+    kind, title = "C3", "improvement"
+
+    @classmethod
+    def polynomial(cls, ctx: Context, rec: CertRecord, exact: bool = True) -> Poly:
+        p = ctx.V_prev - ctx.V
+        if "sigma_M" in rec.multipliers:
+            p = p - _mult(rec, "sigma_M", exact, ctx.names) * ctx.h
+        return p
+
+
+class C4Invariance(Certificate):
+    """C4 invariance: ``dh/dx (f + g u) + Z h = m' Q m`` with Z ANY polynomial.
+
+    Along trajectories ``dh/dt >= -Z h``, so ``h exp(int Z)`` is non-decreasing and
+    ``{h >= 0}`` is forward invariant under u (comparison lemma).
+    """
+
+    kind, title = "C4", "invariance"
+
+    @classmethod
+    def polynomial(cls, ctx: Context, rec: CertRecord, exact: bool = True) -> Poly:
+        return lie_derivative(ctx.h, ctx.F) + ctx.Z * ctx.h
+
+
+class C5Avoidance(Certificate):
+    """C5 avoidance of unsafe set j: ``-h - eps_h - sum_k s_k p_jk = m' Q m``, s_k SOS.
+
+    On ``X_u^j = {p_jk >= 0}``: ``h <= -eps_h < 0``, so the safe set avoids X_u^j.
+    """
+
+    kind, title = "C5", "avoidance"
+
+    @classmethod
+    def polynomial(cls, ctx: Context, rec: CertRecord, exact: bool = True) -> Poly:
+        j = int(rec.data["set"])
+        p = -ctx.h - ctx.eps_h
+        for k, pk in enumerate(ctx.unsafe[j]):
+            p = p - _mult(rec, f"s{k}", exact, ctx.names) * pk
+        return p
+
+
+class C6Containment(Certificate):
+    """C6 containment: ``h - sum_k s_k p_0k = m' Q m``, s_k SOS, and ``h(0) > 0``.
+
+    Proves the initial set ``X_0 = {p_0k >= 0}`` lies in ``{h >= 0}`` (and the origin with h(0) > 0).
+    """
+
+    kind, title = "C6", "containment"
+
+    @classmethod
+    def polynomial(cls, ctx: Context, rec: CertRecord, exact: bool = True) -> Poly:
+        p = ctx.h
+        for k, pk in enumerate(ctx.initial):
+            p = p - _mult(rec, f"s{k}", exact, ctx.names) * pk
+        return p
+
+
+KINDS: dict[str, type[Certificate]] = {
+    c.kind: c for c in (C1Value, C2Performance, C3Improvement, C4Invariance, C5Avoidance, C6Containment)
+}
+
+
+def closed_loop_context(problem: Any, policy: list[Poly] | None, exact: bool) -> tuple[list[Poly], Poly | None]:
+    """``F = f + g u`` and ``u' R u`` for a problem (exact when asked)."""
+
+    def cv(p: Poly) -> Poly:
+        return p.exact() if exact else p
+
+    f = [cv(p) for p in problem.f]
+    if not policy:
+        return f, None
+    u = [cv(p) for p in policy]
+    F = []
+    for i in range(problem.n):
+        acc = f[i]
+        for j in range(problem.m):
+            gij = cv(problem.g[i][j])
+            if gij.nterms and u[j].nterms:
+                acc = acc + gij * u[j]
+        F.append(acc)
+    if exact:
+        from fractions import Fraction
+
+        R = [[Fraction(float(problem.R[a, b])) for b in range(problem.m)] for a in range(problem.m)]
+    else:
+        R = problem.R
+    return F, quadratic_form(u, R)

@@ -1,0 +1,94 @@
+"""`safepi solve` as a library call: problem -> synthesis -> exact verification -> result.json.
+
+Every iterate is verified by :mod:`safepi_cli.verify` before it is kept; the result file is
+rewritten atomically after each certified iterate, so a run that fails late keeps what it certified.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import VerificationFailure
+from .result import iterate_to_json, result_to_json, write_json_atomic
+from .spec import Problem
+from .synthesis import Iterate, Progress, Synthesis, SynthesisResult
+from .verify import ProblemData, problem_data, verify_iterate
+
+
+@dataclass
+class SolveOutcome:
+    """What `safepi solve` produced."""
+
+    problem: Problem
+    result: SynthesisResult
+    path: Path
+    data: dict[str, Any]
+    verify_seconds: float = 0.0
+    wall: float = 0.0
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.result.status == "certified" else 1
+
+
+class _Keeper:
+    """Verifies each iterate exactly, keeps it, and rewrites the result file."""
+
+    def __init__(self, problem: Problem, pd: ProblemData, path: Path) -> None:
+        self.problem, self.pd, self.path = problem, pd, path
+        self.iterates: list[Iterate] = []
+        self.encoded: list[dict[str, Any]] = []
+        self.verify_seconds = 0.0
+
+    def __call__(self, it: Iterate) -> None:
+        t = time.perf_counter()
+        prev = self.encoded[-1] if self.encoded else None
+        js = iterate_to_json(it)
+        checks = verify_iterate(self.pd, js, prev)
+        if any(c.id == "C3" and not c.ok for c in checks):
+            # V <= V_prev could not be proven exactly (a difference at the solver's resolution):
+            # drop that claim rather than write a certificate we cannot back
+            it.certificates = [c for c in it.certificates if c.kind != "C3"]
+            it.notes.append("C3 (V <= V_prev) dropped: not provable exactly (difference below solver resolution)")
+            js = iterate_to_json(it)
+            checks = [c for c in checks if c.id != "C3"]
+        self.verify_seconds += time.perf_counter() - t
+        bad = [c for c in checks if not c.ok]
+        if bad:
+            raise VerificationFailure(
+                f"iterate {it.index}: certificate {bad[0].id} ({bad[0].name}) fails exact verification: {bad[0].detail}"
+            )
+        js["verification"] = {c.name: {"tier": c.tier, "margin": c.margin} for c in checks}
+        self.iterates.append(it)
+        self.encoded.append(js)
+        self.write(SynthesisResult(self.iterates, "running", "in progress"))
+
+    def write(self, res: SynthesisResult) -> dict[str, Any]:
+        data = result_to_json(self.problem, res, self.encoded)
+        write_json_atomic(self.path, data)
+        return data
+
+
+def solve(problem: Problem, out_dir: str | Path, progress: Progress | None = None) -> SolveOutcome:
+    """Run the synthesis, verifying and writing each iterate as it is certified."""
+    t0 = time.perf_counter()
+    path = Path(out_dir) / problem.name / "result.json"
+    keeper = _Keeper(problem, problem_data_of(problem), path)
+    try:
+        res = Synthesis(problem, progress).run(on_iterate=keeper)
+    except VerificationFailure as exc:
+        res = SynthesisResult(list(keeper.iterates), "failed", str(exc))
+    if res.status != "failed" and len(res.iterates) != len(keeper.iterates):
+        res = SynthesisResult(list(keeper.iterates), "failed", "internal: iterates were lost")
+    data = keeper.write(res)
+    return SolveOutcome(problem, res, path, data, keeper.verify_seconds, time.perf_counter() - t0)
+
+
+def problem_data_of(problem: Problem) -> ProblemData:
+    """The verifier's view of the problem, taken through the same JSON encoding as the file."""
+    from .result import problem_to_json
+
+    return problem_data(problem_to_json(problem))

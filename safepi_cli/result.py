@@ -1,0 +1,177 @@
+"""The result file ``result.json`` (schema ``safepi.result/1``): encode, decode, write atomically.
+
+Every float is written with ``repr`` (shortest round-trip), so every stored number is the exact
+binary rational the solver produced and the verifier can work in exact arithmetic.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .certificate import CertRecord
+from .errors import InputError
+from .poly import Poly
+from .sos import GramRecord
+from .spec import Problem
+from .synthesis import Iterate, SynthesisResult
+
+SCHEMA = "safepi.result/1"
+
+
+def poly_to_json(p: Poly | None) -> dict[str, Any] | None:
+    if p is None:
+        return None
+    return {"monomials": p.exps.tolist(), "coefficients": [float(c) for c in p.coefs]}
+
+
+def poly_from_json(d: Any, names: tuple[str, ...], where: str) -> Poly:
+    if not isinstance(d, dict) or "monomials" not in d or "coefficients" not in d:
+        raise InputError(f"{where}: expected a polynomial {{monomials, coefficients}}")
+    mons, coefs = d["monomials"], d["coefficients"]
+    try:
+        exps = np.array(mons, dtype=np.int64).reshape(len(mons), len(names))
+        c = np.array(coefs, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: malformed monomials/coefficients") from None
+    if exps.shape[0] != c.shape[0] or (exps.size and exps.min() < 0) or not np.all(np.isfinite(c)):
+        raise InputError(f"{where}: monomials and coefficients do not match")
+    return Poly(names, exps, c)
+
+
+def gram_to_json(g: GramRecord) -> dict[str, Any]:
+    return {
+        "basis": g.basis.tolist(),
+        "gram": [[float(v) for v in row] for row in g.gram],
+        "residual": float(g.residual),
+        "min_eig": float(g.min_eig),
+    }
+
+
+def cert_to_json(c: CertRecord) -> dict[str, Any]:
+    data = {}
+    for k, v in c.data.items():
+        if k == "names":
+            continue
+        data[k] = poly_to_json(v) if isinstance(v, Poly) else v
+    return {
+        "id": c.kind,
+        "name": c.name,
+        "claim": c.claim,
+        "data": data,
+        "sos": gram_to_json(c.sos),
+        "multipliers": {k: gram_to_json(g) for k, g in c.multipliers.items()},
+        "solver": c.solver,
+    }
+
+
+def problem_to_json(P: Problem) -> dict[str, Any]:
+    def semiset(S: Any) -> Any:
+        return None if S is None else {"text": list(S.text), "polys": [poly_to_json(p) for p in S.polys]}
+
+    return {
+        "name": P.name,
+        "description": P.description,
+        "file": P.path,
+        "sha256": P.sha256,
+        "states": list(P.states),
+        "inputs": list(P.inputs),
+        "dynamics_text": P.dynamics_text,
+        "f": [poly_to_json(p) for p in P.f],
+        "g": [[poly_to_json(p) for p in row] for row in P.g],
+        "q": poly_to_json(P.q),
+        "R": P.R.tolist(),
+        "unsafe": [semiset(S) for S in P.unsafe],
+        "initial_set": semiset(P.initial_set),
+        "initial_policy": None if P.initial_policy is None else [poly_to_json(p) for p in P.initial_policy],
+        "domain": [list(b) for b in P.domain],
+        "degrees": {k: getattr(P.degrees, k) for k in ("value", "barrier", "safe_input", "multiplier")},
+        "simulate": P.simulate,
+        "plot": P.plot,
+        "expect": P.expect,
+    }
+
+
+def iterate_to_json(it: Iterate) -> dict[str, Any]:
+    return {
+        "index": it.index,
+        "V": poly_to_json(it.V),
+        "policy": None if it.policy is None else [poly_to_json(p) for p in it.policy],
+        "h": poly_to_json(it.h),
+        "Z": poly_to_json(it.Z),
+        "u_safe": None if it.u_safe is None else [poly_to_json(p) for p in it.u_safe],
+        "delta": float(it.delta),
+        "objective": {"int_V": it.int_V, "intervention": it.intervention, "safe_area": _finite(it.safe_area)},
+        "certificates": [cert_to_json(c) for c in it.certificates],
+        "notes": list(it.notes),
+        "times": {k: round(v, 4) for k, v in it.times.items()},
+    }
+
+
+def _finite(x: float | None) -> float | str | None:
+    if x is None:
+        return None
+    return x if np.isfinite(x) else "inf"
+
+
+def result_to_json(P: Problem, res: SynthesisResult, encoded: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """The whole result file; ``encoded``: iterates already encoded (and verified) by the caller."""
+    opts = {k: getattr(P.options, k) for k in P.options.__dataclass_fields__}
+    out: dict[str, Any] = {
+        "schema": SCHEMA,
+        "safepi_version": __version__,
+        "problem": problem_to_json(P),
+        "settings": {**opts, "initial_policy_source": res.initial_policy_source},
+        "status": res.status,
+        "message": res.message,
+        "notes": list(res.notes),
+        "iterates": encoded if encoded is not None else [iterate_to_json(it) for it in res.iterates],
+    }
+    fin = res.final
+    out["final"] = None if fin is None else {
+        "index": fin.index,
+        "V": poly_to_json(fin.V),
+        "policy": None if fin.policy is None else [poly_to_json(p) for p in fin.policy],
+        "barrier": poly_to_json(fin.h),
+        "delta": float(fin.delta),
+    }
+    return out
+
+
+def write_json_atomic(path: str | Path, data: Any) -> None:
+    """Write JSON to a temporary file in the same directory, then rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=1, allow_nan=False)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_result(path: str | Path) -> dict[str, Any]:
+    """Read a result file; raises :class:`InputError` when it is not a safepi result."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read: {exc.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: not valid JSON: {exc}") from None
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+        raise InputError(f"{p}: schema: expected {SCHEMA!r}, got {data.get('schema') if isinstance(data, dict) else None!r}")
+    for key in ("problem", "iterates"):
+        if key not in data:
+            raise InputError(f"{p}: missing field {key!r}")
+    return data

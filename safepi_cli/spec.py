@@ -1,0 +1,413 @@
+"""Problem files: a strict YAML schema parsed into a :class:`Problem`.
+
+Every error names the file, the field path (e.g. ``dynamics.x2``) and what is wrong.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError, ParseError
+from .expr import parse_inequality, parse_poly
+from .poly import Poly
+
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+TOP_KEYS = {
+    "name", "description", "states", "inputs", "dynamics", "cost", "unsafe", "initial_set",
+    "initial_policy", "domain", "degrees", "options", "simulate", "plot", "expect", "claim",
+}
+
+
+@dataclass(frozen=True)
+class Degrees:
+    """Polynomial degrees: V (monomials 2..value), h, u_safe (monomials 1..safe_input), multipliers."""
+
+    value: int = 4
+    barrier: int = 2
+    safe_input: int = 3
+    multiplier: int | None = None  # None: matched to each condition's degree
+
+
+@dataclass(frozen=True)
+class Options:
+    """Algorithm settings (all documented in the README)."""
+
+    K_delta: float = 100.0
+    max_iterations: int = 20
+    tolerance: float = 1e-4
+    localize: bool = True
+    monotone: str = "local"  # global | local | off
+    eps_V: float = 1e-6
+    eps_h: float = 1e-3
+    gram_margin: float = 1e-7
+    alternation_rounds: int = 3
+    barrier_rounds: int = 6
+    solver: str = "clarabel"
+    seed: int = 0
+
+
+OPTION_TYPES: dict[str, type | tuple[type, ...]] = {
+    "K_delta": (int, float), "max_iterations": int, "tolerance": (int, float), "localize": bool,
+    "monotone": str, "eps_V": (int, float), "eps_h": (int, float), "gram_margin": (int, float),
+    "alternation_rounds": int, "barrier_rounds": int, "solver": str, "seed": int,
+}
+
+
+@dataclass(frozen=True)
+class SemiSet:
+    """A basic semialgebraic set ``{x : p_k(x) >= 0 for all k}``."""
+
+    polys: tuple[Poly, ...]
+    text: tuple[str, ...]
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, dtype=float).reshape(-1, self.polys[0].nvars)
+        inside = np.ones(pts.shape[0], dtype=bool)
+        for p in self.polys:
+            inside &= p.evaluate(pts) >= 0
+        return inside
+
+
+@dataclass
+class Problem:
+    """A parsed problem file."""
+
+    name: str
+    description: str
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    f: list[Poly]
+    g: list[list[Poly]]  # n x m
+    dynamics_text: dict[str, str]
+    q: Poly | None
+    R: np.ndarray  # m x m
+    unsafe: list[SemiSet]
+    initial_set: SemiSet | None
+    initial_policy: list[Poly] | None
+    domain: list[tuple[float, float]]
+    degrees: Degrees
+    options: Options
+    simulate: dict[str, Any] = field(default_factory=dict)
+    plot: dict[str, Any] = field(default_factory=dict)
+    expect: dict[str, Any] = field(default_factory=dict)
+    claim: dict[str, Any] | None = None
+    path: str = ""
+    sha256: str = ""
+    raw: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        return len(self.inputs)
+
+    def closed_loop(self, u: list[Poly]) -> list[Poly]:
+        """``f + g u`` as a list of polynomials."""
+        out = []
+        for i in range(self.n):
+            acc = self.f[i]
+            for j in range(self.m):
+                if self.g[i][j].nterms and u[j].nterms:
+                    acc = acc + self.g[i][j] * u[j]
+            out.append(acc)
+        return out
+
+
+def load_problem(path: str | Path, overrides: dict[str, Any] | None = None) -> Problem:
+    """Read and validate a problem file."""
+    import yaml
+
+    p = Path(path)
+    try:
+        data_bytes = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(data_bytes.decode("utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: not valid YAML: {exc}") from None
+    prob = parse_problem(data, str(p), default_name=p.stem, overrides=overrides)
+    prob.sha256 = hashlib.sha256(data_bytes).hexdigest()
+    return prob
+
+
+def parse_problem(
+    data: Any, where: str = "<problem>", default_name: str = "problem", overrides: dict[str, Any] | None = None
+) -> Problem:
+    """Validate a problem given as a mapping (as read from YAML)."""
+    P = _Ctx(where)
+    if not isinstance(data, dict):
+        raise P.err("", "the file must be a mapping of fields")
+    unknown = sorted(set(map(str, data)) - TOP_KEYS)
+    if unknown:
+        raise P.err(unknown[0], f"unknown field (allowed: {', '.join(sorted(TOP_KEYS))})")
+    name = data.get("name", default_name)
+    if not isinstance(name, str) or not re.match(r"^[A-Za-z0-9_.-]+$", name):
+        raise P.err("name", "must be letters, digits, '_', '-' or '.'")
+    states = P.names(data, "states", required=True)
+    inputs = P.names(data, "inputs", required=False)
+    dup = set(states) & set(inputs)
+    if dup:
+        raise P.err("inputs", f"{sorted(dup)[0]!r} is also a state")
+    allv = states + inputs
+    n, m = len(states), len(inputs)
+
+    dyn = data.get("dynamics")
+    if not isinstance(dyn, dict):
+        raise P.err("dynamics", "required: one expression per state")
+    for k in dyn:
+        if k not in states:
+            raise P.err(f"dynamics.{k}", "not a declared state")
+    f: list[Poly] = []
+    g: list[list[Poly]] = []
+    for i, s in enumerate(states):
+        if s not in dyn:
+            raise P.err(f"dynamics.{s}", "missing: every state needs an equation")
+        full = P.poly(dyn[s], allv, f"dynamics.{s}")
+        fi, gi = _split_affine(full, n, m, P, f"dynamics.{s}", inputs)
+        f.append(fi)
+        g.append(gi)
+        del i
+    zero = np.zeros(n)
+    if any(abs(float(fi.evaluate(zero))) > 0 for fi in f):
+        raise P.err("dynamics", "f(0) must be 0: the origin must be an equilibrium of the uncontrolled drift")
+
+    q: Poly | None = None
+    R = np.zeros((m, m))
+    cost = data.get("cost")
+    if m > 0:
+        if not isinstance(cost, dict):
+            raise P.err("cost", "required when there are inputs: {q: EXPR, R: MATRIX}")
+        P.keys(cost, "cost", {"q", "R"})
+        if "q" not in cost:
+            raise P.err("cost.q", "missing")
+        q = P.poly(cost["q"], states, "cost.q")
+        R = P.matrix(cost.get("R", 1.0), m, "cost.R")
+        if not np.allclose(R, R.T):
+            raise P.err("cost.R", "must be symmetric")
+        if np.linalg.eigvalsh(R).min() <= 0:
+            raise P.err("cost.R", "must be positive definite")
+    elif cost is not None:
+        if not isinstance(cost, dict):
+            raise P.err("cost", "must be a mapping {q: EXPR}")
+        P.keys(cost, "cost", {"q", "R"})
+        if "q" in cost:
+            q = P.poly(cost["q"], states, "cost.q")
+
+    unsafe_raw = data.get("unsafe", []) or []
+    if not isinstance(unsafe_raw, list):
+        raise P.err("unsafe", "must be a list of sets (an inequality or a list of inequalities each)")
+    unsafe = [P.semiset(item, states, f"unsafe[{j}]") for j, item in enumerate(unsafe_raw)]
+    init = data.get("initial_set")
+    initial_set = P.semiset(init, states, "initial_set") if init is not None else None
+
+    policy = None
+    pol = data.get("initial_policy")
+    if pol is not None:
+        if m == 0:
+            raise P.err("initial_policy", "the problem has no inputs")
+        if not isinstance(pol, dict):
+            raise P.err("initial_policy", "must map each input to an expression")
+        for k in pol:
+            if k not in inputs:
+                raise P.err(f"initial_policy.{k}", "not a declared input")
+        policy = []
+        for u in inputs:
+            if u not in pol:
+                raise P.err(f"initial_policy.{u}", "missing")
+            pu = P.poly(pol[u], states, f"initial_policy.{u}")
+            if abs(float(pu.evaluate(zero))) > 0:
+                raise P.err(f"initial_policy.{u}", "u(0) must be 0")
+            policy.append(pu)
+
+    domain = P.domain(data.get("domain"), n)
+    degrees = P.degrees(data.get("degrees", {}) or {})
+    opts_raw = dict(data.get("options", {}) or {})
+    if not isinstance(data.get("options", {}) or {}, dict):
+        raise P.err("options", "must be a mapping")
+    opts_raw.update(overrides or {})
+    options = P.options(opts_raw)
+    simulate = P.simulate(data.get("simulate", {}) or {}, n)
+    plot = data.get("plot", {}) or {}
+    if not isinstance(plot, dict):
+        raise P.err("plot", "must be a mapping {axes: [xi, xj], fix: {...}}")
+    P.keys(plot, "plot", {"axes", "fix"})
+    for a in plot.get("axes", []) or []:
+        if a not in states:
+            raise P.err("plot.axes", f"{a!r} is not a state")
+    expect = data.get("expect", {}) or {}
+    if not isinstance(expect, dict):
+        raise P.err("expect", "must be a mapping")
+    claim = data.get("claim")
+    if claim is not None:
+        if not isinstance(claim, dict):
+            raise P.err("claim", "must be a mapping {policy: {...}, barrier: EXPR, value: EXPR}")
+        P.keys(claim, "claim", {"policy", "barrier", "value"})
+    desc = data.get("description", "") or ""
+    return Problem(
+        name=name, description=str(desc), states=tuple(states), inputs=tuple(inputs), f=f, g=g,
+        dynamics_text={s: str(dyn[s]) for s in states}, q=q, R=R, unsafe=unsafe, initial_set=initial_set,
+        initial_policy=policy, domain=domain, degrees=degrees, options=options, simulate=simulate,
+        plot=plot, expect=expect, claim=claim, path=where, raw=data,
+    )
+
+
+def _split_affine(full: Poly, n: int, m: int, P: _Ctx, field_: str, inputs: list[str]) -> tuple[Poly, list[Poly]]:
+    states_names = full.names[:n]
+    uexp = full.exps[:, n:]
+    udeg = uexp.sum(axis=1) if m else np.zeros(full.nterms, dtype=int)
+    if m and udeg.max(initial=0) > 1:
+        bad = full.exps[udeg > 1][0, n:]
+        which = "*".join(f"{inputs[j]}**{k}" if k > 1 else inputs[j] for j, k in enumerate(bad) if k)
+        raise P.err(field_, f"not affine in the inputs (term with {which}): the dynamics must be f(x) + g(x) u")
+    f = Poly(states_names, full.exps[udeg == 0][:, :n], full.coefs[udeg == 0])
+    g = []
+    for j in range(m):
+        mask = (udeg == 1) & (uexp[:, j] == 1) if m else np.zeros(0, bool)
+        g.append(Poly(states_names, full.exps[mask][:, :n], full.coefs[mask]))
+    return f, g
+
+
+class _Ctx:
+    def __init__(self, where: str) -> None:
+        self.where = where
+
+    def err(self, fieldpath: str, why: str) -> InputError:
+        return InputError(f"{self.where}: {fieldpath + ': ' if fieldpath else ''}{why}")
+
+    def keys(self, d: dict, path: str, allowed: set[str]) -> None:
+        for k in d:
+            if k not in allowed:
+                raise self.err(f"{path}.{k}", f"unknown field (allowed: {', '.join(sorted(allowed))})")
+
+    def names(self, data: dict, key: str, required: bool) -> list[str]:
+        v = data.get(key)
+        if v is None:
+            if required:
+                raise self.err(key, "required: a list of names")
+            return []
+        if not isinstance(v, list) or not all(isinstance(s, str) and _NAME.match(s) for s in v):
+            raise self.err(key, "must be a list of identifiers such as [x1, x2]")
+        if len(set(v)) != len(v):
+            raise self.err(key, "names must be distinct")
+        if required and not v:
+            raise self.err(key, "at least one state is needed")
+        return list(v)
+
+    def poly(self, text: Any, names: list[str], path: str) -> Poly:
+        try:
+            return parse_poly(text, names, f"{self.where}: {path}")
+        except ParseError:
+            raise
+        except InputError:
+            raise
+
+    def semiset(self, item: Any, names: list[str], path: str) -> SemiSet:
+        items = item if isinstance(item, list) else [item]
+        if not items:
+            raise self.err(path, "empty set description")
+        polys, texts = [], []
+        for k, t in enumerate(items):
+            sub = f"{path}[{k}]" if isinstance(item, list) else path
+            polys.append(parse_inequality(t, names, f"{self.where}: {sub}"))
+            texts.append(str(t))
+        return SemiSet(tuple(polys), tuple(texts))
+
+    def matrix(self, v: Any, m: int, path: str) -> np.ndarray:
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            return float(v) * np.eye(m)
+        try:
+            arr = np.array(v, dtype=float)
+        except (TypeError, ValueError):
+            raise self.err(path, "must be a number or a matrix of numbers") from None
+        if arr.shape != (m, m):
+            raise self.err(path, f"must be {m}x{m} (one row and column per input), got shape {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise self.err(path, "entries must be finite")
+        return arr
+
+    def domain(self, v: Any, n: int) -> list[tuple[float, float]]:
+        if v is None:
+            return [(-1.0, 1.0)] * n
+        try:
+            arr = np.array(v, dtype=float)
+        except (TypeError, ValueError):
+            raise self.err("domain", "must be [[lo, hi], ...] with one row per state") from None
+        if arr.shape != (n, 2):
+            raise self.err("domain", f"must be [[lo, hi], ...] with {n} rows, got shape {arr.shape}")
+        if not np.all(np.isfinite(arr)) or np.any(arr[:, 0] >= arr[:, 1]):
+            raise self.err("domain", "each row needs finite lo < hi")
+        return [(float(a), float(b)) for a, b in arr]
+
+    def degrees(self, d: Any) -> Degrees:
+        if not isinstance(d, dict):
+            raise self.err("degrees", "must be a mapping")
+        self.keys(d, "degrees", {"value", "barrier", "safe_input", "multiplier"})
+        vals: dict[str, Any] = {}
+        for k, v in d.items():
+            if k == "multiplier" and v in (None, "auto"):
+                continue
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0 or v > 12:
+                raise self.err(f"degrees.{k}", "must be an integer from 0 to 12")
+            vals[k] = v
+        deg = Degrees(**vals)
+        if deg.value < 2:
+            raise self.err("degrees.value", "must be at least 2")
+        if deg.barrier < 1:
+            raise self.err("degrees.barrier", "must be at least 1")
+        return deg
+
+    def options(self, d: dict) -> Options:
+        for k, v in d.items():
+            if k not in OPTION_TYPES:
+                raise self.err(f"options.{k}", f"unknown option (allowed: {', '.join(sorted(OPTION_TYPES))})")
+            t = OPTION_TYPES[k]
+            if isinstance(v, bool) and t is not bool:
+                raise self.err(f"options.{k}", "wrong type")
+            if not isinstance(v, t):
+                raise self.err(f"options.{k}", f"wrong type: {type(v).__name__}")
+            if isinstance(v, float) and not math.isfinite(v):
+                raise self.err(f"options.{k}", "must be finite")
+        if d.get("monotone", "local") not in ("global", "local", "off"):
+            raise self.err("options.monotone", "must be global, local or off")
+        if d.get("solver", "clarabel").lower() not in ("clarabel", "scs", "mosek"):
+            raise self.err("options.solver", "must be clarabel, scs or mosek")
+        for k in ("K_delta", "tolerance", "gram_margin"):
+            if k in d and d[k] <= 0:
+                raise self.err(f"options.{k}", "must be positive")
+        for k in ("eps_V", "eps_h"):
+            if k in d and d[k] < 0:
+                raise self.err(f"options.{k}", "must be non-negative")
+        for k in ("max_iterations", "alternation_rounds", "barrier_rounds"):
+            if k in d and d[k] < 0:
+                raise self.err(f"options.{k}", "must be non-negative")
+        vals = {k: (float(v) if OPTION_TYPES[k] == (int, float) else v) for k, v in d.items()}
+        if "solver" in vals:
+            vals["solver"] = vals["solver"].lower()
+        return Options(**vals)
+
+    def simulate(self, d: Any, n: int) -> dict[str, Any]:
+        if not isinstance(d, dict):
+            raise self.err("simulate", "must be a mapping")
+        self.keys(d, "simulate", {"horizon", "initial_states", "samples", "alpha", "steps"})
+        out = dict(d)
+        if "horizon" in d and (not isinstance(d["horizon"], (int, float)) or d["horizon"] <= 0):
+            raise self.err("simulate.horizon", "must be a positive number")
+        if "initial_states" in d:
+            try:
+                arr = np.array(d["initial_states"], dtype=float)
+            except (TypeError, ValueError):
+                raise self.err("simulate.initial_states", "must be a list of points") from None
+            if arr.ndim != 2 or arr.shape[1] != n:
+                raise self.err("simulate.initial_states", f"each point needs {n} coordinates")
+            out["initial_states"] = arr.tolist()
+        return out

@@ -1,0 +1,782 @@
+"""Safety-certified policy iteration (the paper's Algorithm 1, made precise in DESIGN.md section 3).
+
+0. certify the initial policy: barrier B(u0) -> h0, evaluation E(u0, h0) -> V0;
+1. improvement: u^p = -1/2 R^-1 (dV/dx g)', u = u^p + u_safe, alternating
+   2.1 (fix h: min int ||u_safe||_R^2 s.t. C4) and 2.2 (fix u_safe, Z: enlarge {h >= 0} s.t. C4, C5, C6);
+2. evaluation E(u, h): min int_Omega V (+ K_delta delta^2) s.t. C1, C2, C3 — delta = 0 first;
+3. stop when int_Omega V changes by less than the tolerance (relative).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .certificate import CertRecord
+from .errors import InfeasibleError
+from .poly import Poly, lie_derivative, moment_vector, monomials_of_degree
+from .sos import AffinePoly, GramRecord, SOSProgram, SOSResult
+from .spec import Problem
+
+Progress = Callable[[dict[str, Any]], None]
+
+
+@dataclass
+class Iterate:
+    """One fully certified iterate: policy, barrier, value and their certificates."""
+
+    index: int
+    policy: list[Poly] | None
+    h: Poly
+    Z: Poly | None
+    V: Poly | None
+    delta: float
+    int_V: float | None
+    intervention: float | None
+    safe_area: float | None
+    certificates: list[CertRecord] = field(default_factory=list)
+    u_safe: list[Poly] | None = None
+    notes: list[str] = field(default_factory=list)
+    times: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class SynthesisResult:
+    """All certified iterates and how the run ended."""
+
+    iterates: list[Iterate]
+    status: str  # certified | no_cost_bound | failed
+    message: str
+    notes: list[str] = field(default_factory=list)
+    initial_policy_source: str = "given"
+    failure: InfeasibleError | None = None
+
+    @property
+    def final(self) -> Iterate | None:
+        return self.iterates[-1] if self.iterates else None
+
+
+@dataclass
+class _Step:
+    """A solved sub-problem: its records, values and timing."""
+
+    ok: bool
+    status: str
+    records: list[CertRecord] = field(default_factory=list)
+    values: dict[str, Any] = field(default_factory=dict)
+    result: SOSResult | None = None
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def _mons(n: int, lo: int, hi: int) -> np.ndarray:
+    return monomials_of_degree(n, lo, hi)
+
+
+def _sq_norm(names: tuple[str, ...]) -> Poly:
+    exps = 2 * np.eye(len(names), dtype=np.int64)
+    return Poly(names, exps, np.ones(len(names)))
+
+
+def _even_floor(d: int) -> int:
+    return max(0, 2 * (d // 2))
+
+
+def _half_basis(n: int, deg: int, vanish: bool = False) -> np.ndarray:
+    """Gram basis for an SOS multiplier of (even) degree ``deg`` (without the constant when it must vanish at 0)."""
+    return _mons(n, 1 if vanish and deg >= 2 else 0, deg // 2)
+
+
+def _clean(p: Poly, tol: float = 1e-10) -> Poly:
+    """Drop coefficients that are float noise relative to the largest one."""
+    return p.prune(tol, relative=True)
+
+
+def _solver_info(res: SOSResult) -> dict[str, Any]:
+    return {
+        "name": res.solver,
+        "status": res.status,
+        "iterations": res.iterations,
+        "formulate_time": round(res.formulate_time, 6),
+        "compile_time": round(res.compile_time, 6),
+        "solve_time": round(res.solve_time, 6),
+    }
+
+
+def _scale(p: AffinePoly) -> float:
+    c = np.abs(p.const)
+    return float(c.max()) if c.size and c.max() > 0 else 1.0
+
+
+class _Builder:
+    """Formulates the SOS programs of one problem (shared settings and degrees)."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.P = problem
+        self.o = problem.options
+        self.names = problem.states
+        self.n = problem.n
+        self.box = problem.domain
+        self.mult_deg = problem.degrees.multiplier
+        self.settings = _solver_settings(self.o.solver)
+
+    # ------------------------------------------------------------ pieces
+    def margin(self, p: AffinePoly) -> float:
+        return self.o.gram_margin * max(_scale(p), 1.0)
+
+    def mdeg(self, rest_degree: int, h_degree: int) -> int:
+        d = _even_floor(rest_degree - h_degree)
+        return min(d, self.mult_deg) if self.mult_deg is not None else d
+
+    def solve(self, prog: SOSProgram) -> SOSResult:
+        res = prog.solve(self.o.solver, self.settings)
+        if res.status in ("numerical_error", "solver_crash") and self.o.solver != "scs":
+            # retry once with SCS, and never accept a result the verifier rejects (checked by the caller)
+            res2 = prog.solve("scs", {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000})
+            if res2.ok:
+                res2.message = f"clarabel: {res.status}; solved by scs"
+                return res2
+        return res
+
+    def record(self, kind: str, name: str, claim: str, res: SOSResult, key: str, mults: dict[str, str],
+               data: dict[str, Any]) -> CertRecord:
+        d = {"names": list(self.names), **data}
+        return CertRecord(kind, name, claim, res.grams[key], {k: res.grams[v] for k, v in mults.items()}, d,
+                          _solver_info(res))
+
+    def sos_mult(self, prog: SOSProgram, deg: int, name: str, vanish: bool = False) -> AffinePoly:
+        """An SOS multiplier; ``vanish``: it multiplies h in a condition that is zero at the origin."""
+        return prog.new_sos(_half_basis(self.n, deg, vanish), name, margin=self.o.gram_margin)
+
+    def closed_loop(self, u: list[Poly] | None) -> list[Poly]:
+        return self.P.closed_loop(u) if u else list(self.P.f)
+
+    def uRu(self, u: list[Poly]) -> Poly:
+        acc = Poly.zero(self.names)
+        for a in range(self.P.m):
+            for b in range(self.P.m):
+                if self.P.R[a, b] != 0:
+                    acc = acc + u[a] * u[b] * float(self.P.R[a, b])
+        return acc
+
+    # ------------------------------------------------------------ barrier pieces
+    def c4_expr(self, h: Poly | AffinePoly, F: list[Poly], Z: Poly | AffinePoly) -> AffinePoly:
+        if isinstance(h, AffinePoly):
+            return h.lie(F) + h * Z
+        return AffinePoly.from_poly(lie_derivative(h, F)) + Z * h
+
+    def z_degree(self, h_deg: int, F: list[Poly]) -> int:
+        fdeg = max((p.degree() for p in F), default=1)
+        return max(0, h_deg - 1 + fdeg - h_deg)
+
+    def avoidance(self, prog: SOSProgram, h: AffinePoly | Poly, h_deg: int) -> list[tuple[str, list[str], np.ndarray]]:
+        """Add C5 for every unsafe set; returns (constraint name, multiplier names, basis)."""
+        out = []
+        for j, S in enumerate(self.P.unsafe):
+            expr = -(_lift(h)) - self.o.eps_h
+            mnames = []
+            for k, pk in enumerate(S.polys):
+                name = f"C5_{j}_s{k}"
+                sk = self.sos_mult(prog, self.mdeg(max(h_deg, pk.degree()), pk.degree()), name)
+                expr = expr - sk * pk
+                mnames.append(name)
+            cname = f"C5_{j}"
+            prog.add_sos(expr, cname, self.margin(expr))
+            out.append((cname, mnames, j))
+        return out
+
+    def containment(self, prog: SOSProgram, h: AffinePoly | Poly, h_deg: int) -> tuple[str, list[str]] | None:
+        S = self.P.initial_set
+        if S is None:
+            return None
+        expr = _lift(h)
+        mnames = []
+        for k, pk in enumerate(S.polys):
+            name = f"C6_s{k}"
+            sk = self.sos_mult(prog, self.mdeg(max(h_deg, pk.degree()), pk.degree()), name)
+            expr = expr - sk * pk
+            mnames.append(name)
+        prog.add_sos(expr, "C6", self.margin(expr))
+        return "C6", mnames
+
+    def barrier_records(self, res: SOSResult, c5: list, c6: Any, Z: Poly, u_desc: str) -> list[CertRecord]:
+        recs = []
+        for cname, mnames, j in c5:
+            mults = {f"s{k}": mn for k, mn in enumerate(mnames)}
+            recs.append(self.record("C5", cname, f"h <= -eps_h = -{self.o.eps_h:g} on unsafe set {j}", res, cname, mults,
+                                    {"set": j, "eps_h": self.o.eps_h}))
+        if c6 is not None:
+            cname, mnames = c6
+            mults = {f"s{k}": mn for k, mn in enumerate(mnames)}
+            recs.append(self.record("C6", cname, "the initial set lies in {h >= 0}", res, cname, mults, {}))
+        return recs
+
+
+def _lift(p: Poly | AffinePoly) -> AffinePoly:
+    return p if isinstance(p, AffinePoly) else AffinePoly.from_poly(p)
+
+
+def _solver_settings(solver: str) -> dict[str, Any]:
+    if solver == "clarabel":
+        return {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "max_iter": 300}
+    if solver == "scs":
+        return {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000}
+    return {}
+
+
+# ---------------------------------------------------------------- the steps
+
+
+def quadratic_part(h: Poly) -> tuple[np.ndarray, np.ndarray, float]:
+    """``h = c + b'x + x'Hx + ...``: returns (H, b, c)."""
+    n = h.nvars
+    H = np.zeros((n, n))
+    b = np.zeros(n)
+    c = 0.0
+    for e, v in zip(h.exps.tolist(), h.coefs.tolist()):
+        d = sum(e)
+        if d == 0:
+            c = float(v)
+        elif d == 1:
+            b[e.index(1)] = float(v)
+        elif d == 2:
+            idx = [i for i, k in enumerate(e) for _ in range(k)]
+            i, j = idx
+            if i == j:
+                H[i, i] = float(v)
+            else:
+                H[i, j] = H[j, i] = float(v) / 2
+    return H, b, c
+
+
+def safe_set_size(h: Poly, problem: Problem, samples: int = 40000) -> float | None:
+    """Area/volume of ``{h >= 0}``: exact for a concave quadratic h, else seeded Monte Carlo in a view box."""
+    n = problem.n
+    if h.degree() <= 0:
+        return math.inf if float(h.coefficient([0] * n)) >= 0 else 0.0
+    if h.degree() == 2:
+        H, b, c = quadratic_part(h)
+        P = -H
+        ev = np.linalg.eigvalsh(P)
+        if ev.min() > 0:
+            center_val = c + 0.25 * b @ np.linalg.solve(P, b)
+            if center_val <= 0:
+                return 0.0
+            unit = math.pi ** (n / 2) / math.gamma(n / 2 + 1)
+            return float(unit * center_val ** (n / 2) / math.sqrt(np.prod(ev)))
+        return math.inf
+    lo, hi = view_box(problem, h)
+    rng = np.random.default_rng(problem.options.seed)
+    pts = lo + (hi - lo) * rng.random((samples, n))
+    frac = float(np.mean(h.evaluate(pts) >= 0))
+    return frac * float(np.prod(hi - lo))
+
+
+def view_box(problem: Problem, h: Poly | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A box holding the domain, the initial set's neighbourhood and the safe set when it is an ellipsoid."""
+    lo = np.array([a for a, _ in problem.domain], dtype=float)
+    hi = np.array([b for _, b in problem.domain], dtype=float)
+    if h is not None and h.degree() == 2:
+        H, b, c = quadratic_part(h)
+        P = -H
+        if np.linalg.eigvalsh(P).min() > 0:
+            xc = 0.5 * np.linalg.solve(P, b)
+            r2 = c + xc @ P @ xc
+            if r2 > 0:
+                half = np.sqrt(r2 * np.diag(np.linalg.inv(P)))
+                lo = np.minimum(lo, xc - 1.05 * half)
+                hi = np.maximum(hi, xc + 1.05 * half)
+    return lo, hi
+
+
+class Synthesis:
+    """Runs Algorithm 1 for one problem; each method is one step of the paper."""
+
+    def __init__(self, problem: Problem, progress: Progress | None = None) -> None:
+        self.P = problem
+        self.B = _Builder(problem)
+        self.o = problem.options
+        self.deg = problem.degrees
+        self.names = problem.states
+        self.n = problem.n
+        self.progress = progress or (lambda _row: None)
+        self.trivial = not problem.unsafe
+        self.moments_cache: dict[bytes, np.ndarray] = {}
+
+    # ------------------------------------------------------------ utilities
+    def moments(self, exps: np.ndarray) -> np.ndarray:
+        key = exps.tobytes() + bytes(str(exps.shape), "ascii")
+        if key not in self.moments_cache:
+            self.moments_cache[key] = moment_vector(exps, self.P.domain)
+        return self.moments_cache[key]
+
+    def int_box(self, p: Poly) -> float:
+        return float(self.moments(p.exps) @ p.coefs) if p.nterms else 0.0
+
+    def trivial_h(self) -> Poly:
+        return Poly.constant(self.names, 1.0)
+
+    # ------------------------------------------------------------ barrier: Z step (fix h)
+    def z_step(self, h: Poly, F: list[Poly], g_free: bool = False, up: list[Poly] | None = None) -> _Step:
+        """Fix h; find Z (and, for improvement step 2.1, u_safe minimizing int ||u_safe||_R^2) s.t. C4."""
+        P, B = self.P, self.B
+        prog = SOSProgram(self.names)
+        zdeg = B.z_degree(h.degree(), F if not g_free else self._F_with_safe_degree(F))
+        Z = prog.new_poly(_mons(self.n, 0, zdeg), "Z")
+        expr = B.c4_expr(h, F, Z)
+        us_aff: list[AffinePoly] = []
+        if g_free:
+            grad = h.gradient()
+            for j in range(P.m):
+                us = prog.new_poly(_mons(self.n, 1, self.deg.safe_input), f"u_safe_{j}")
+                us_aff.append(us)
+                lg = Poly.zero(self.names)
+                for i in range(self.n):
+                    if P.g[i][j].nterms and grad[i].nterms:
+                        lg = lg + grad[i] * P.g[i][j]
+                if lg.nterms:
+                    expr = expr + us * lg
+            # objective: int_Omega u_safe' R u_safe = c' (R kron M) c with moment matrix M
+            mons = us_aff[0].exps if us_aff else np.zeros((0, self.n), dtype=np.int64)
+            M = self.moments((mons[:, None, :] + mons[None, :, :]).reshape(-1, self.n)).reshape(len(mons), len(mons))
+            W = np.kron(P.R, M)
+            W = 0.5 * (W + W.T)
+            L = np.linalg.cholesky(W + 1e-14 * np.trace(W) * np.eye(W.shape[0]))
+            cp = prog._cp
+            vec = cp.hstack([prog.variable_vector(u) for u in us_aff])
+            prog.minimize(cp.sum_squares(L.T @ vec))
+        prog.add_sos(expr, "C4", B.margin(expr))
+        res = B.solve(prog)
+        if not res.ok:
+            return _Step(False, res.status, result=res)
+        Zp = _clean(res.value(Z))
+        values: dict[str, Any] = {"Z": Zp}
+        if g_free:
+            values["u_safe"] = [_clean(res.value(u)) for u in us_aff]
+            values["intervention"] = float(res.objective or 0.0)
+        return _Step(True, res.status, values=values, result=res)
+
+    def _F_with_safe_degree(self, F: list[Poly]) -> list[Poly]:
+        # the degree of g u_safe enters the Z degree
+        gdeg = max((self.P.g[i][j].degree() for i in range(self.n) for j in range(self.P.m)), default=0)
+        d = max(max(p.degree() for p in F), gdeg + self.deg.safe_input)
+        return [Poly(self.names, np.array([[d] + [0] * (self.n - 1)]), np.ones(1))]
+
+    # ------------------------------------------------------------ barrier: h step (fix Z, u)
+    def h_step(self, F: list[Poly], Z: Poly, h_prev: Poly | None, u_desc: str) -> _Step:
+        """Fix u and Z; find h with h(0) = 1 enlarging {h >= 0} subject to C4, C5, C6."""
+        B = self.B
+        dh = self.deg.barrier
+        prog = SOSProgram(self.names)
+        h = prog.new_poly(_mons(self.n, 0, dh), "h")
+        cp = prog._cp
+        hv = prog.variable_vector(h)
+        prog.add_constraint(hv[0] == 1.0)  # graded order: the constant monomial comes first
+        expr = B.c4_expr(h, F, Z)
+        prog.add_sos(expr, "C4", B.margin(expr))
+        c5 = B.avoidance(prog, h, dh)
+        c6 = B.containment(prog, h, dh)
+        if dh == 2:
+            # majorize-minimize log det of P = -Hess/2: minimize tr(P_prev^{-1} P) with P >= small I
+            idx = {tuple(e): k for k, e in enumerate(h.exps.tolist())}
+            Pm = []
+            for i in range(self.n):
+                row = []
+                for j in range(self.n):
+                    e = [0] * self.n
+                    e[i] += 1
+                    e[j] += 1
+                    k = idx[tuple(e)]
+                    row.append(-hv[k] if i == j else -0.5 * hv[k])
+                Pm.append(row)
+            Pmat = cp.bmat([[cp.reshape(x, (1, 1), order="F") for x in row] for row in Pm])
+            if h_prev is not None and h_prev.degree() == 2:
+                H0, _, _ = quadratic_part(h_prev)
+                P0 = -H0
+                if np.linalg.eigvalsh(P0).min() <= 1e-9:
+                    P0 = np.eye(self.n)
+            else:
+                P0 = np.eye(self.n)
+            W = np.linalg.inv(P0)
+            W = 0.5 * (W + W.T)
+            prog.add_constraint(0.5 * (Pmat + Pmat.T) >> 1e-6 * np.eye(self.n) * float(np.trace(P0)) / self.n)
+            prog.minimize(cp.trace(W @ Pmat))
+        else:
+            w = self.moments(h.exps)
+            prog.minimize(-(w @ hv) / float(np.prod([b - a for a, b in self.P.domain])))
+        res = B.solve(prog)
+        if not res.ok:
+            return _Step(False, res.status, result=res)
+        hp = _clean(res.value(h))
+        recs = [B.record("C4", "C4", f"{{h >= 0}} is forward invariant under {u_desc}", res, "C4", {}, {"Z": Z})]
+        recs += B.barrier_records(res, c5, c6, Z, u_desc)
+        return _Step(True, res.status, recs, {"h": hp}, res)
+
+    def c4_record(self, step: _Step, u_desc: str) -> CertRecord:
+        return self.B.record("C4", "C4", f"{{h >= 0}} is forward invariant under {u_desc}", step.result, "C4", {},
+                             {"Z": step.values["Z"]})
+
+    def fixed_barrier_records(self, h: Poly) -> _Step:
+        """C5/C6 for a fixed h (used when the last accepted pair came from a Z step)."""
+        prog = SOSProgram(self.names)
+        c5 = self.B.avoidance(prog, h, h.degree())
+        c6 = self.B.containment(prog, h, h.degree())
+        if not c5 and c6 is None:
+            return _Step(True, "optimal")
+        res = self.B.solve(prog)
+        if not res.ok:
+            return _Step(False, res.status, result=res)
+        return _Step(True, res.status, self.B.barrier_records(res, c5, c6, Poly.zero(self.names), ""), result=res)
+
+    # ------------------------------------------------------------ initial barrier
+    def initial_barrier_guess(self, F: list[Poly]) -> list[Poly]:
+        """Candidate h0: sublevel sets of the linearization's Lyapunov function that avoid the unsafe sets."""
+        A = np.zeros((self.n, self.n))
+        for i, Fi in enumerate(F):
+            for j in range(self.n):
+                e = [0] * self.n
+                e[j] = 1
+                A[i, j] = float(Fi.coefficient(e))
+        from scipy.linalg import solve_continuous_lyapunov
+
+        cands: list[Poly] = []
+        if np.linalg.eigvals(A).real.max() >= 0:
+            return cands
+        Pl = solve_continuous_lyapunov(A.T, -np.eye(self.n))
+        Pl = 0.5 * (Pl + Pl.T)
+        W = Poly.zero(self.names)
+        for i in range(self.n):
+            for j in range(self.n):
+                e = [0] * self.n
+                e[i] += 1
+                e[j] += 1
+                W = W + Poly(self.names, np.array([e]), np.array([Pl[i, j]]))
+        # largest level c with W >= c on every unsafe set (one SOS program)
+        prog = SOSProgram(self.names)
+        c = prog.new_scalar("c", nonneg=True)
+        for jset, S in enumerate(self.P.unsafe):
+            expr = AffinePoly.from_poly(W) - c
+            for k, pk in enumerate(S.polys):
+                sk = self.B.sos_mult(prog, _even_floor(2 - pk.degree()), f"s{jset}_{k}")
+                expr = expr - sk * pk
+            prog.add_sos(expr, f"lvl{jset}")
+        cv = prog.variable_vector(c)
+        prog.add_constraint(cv <= 1e6)
+        prog.minimize(-cv[0])
+        res = self.B.solve(prog)
+        if not res.ok:
+            return cands
+        cmax = res.scalar(c)
+        if cmax <= 0:
+            return cands
+        level = 0.9 * cmax
+        for _ in range(self.o.barrier_rounds + 2):
+            cands.append(Poly.constant(self.names, 1.0) - W / level)
+            level *= 0.35
+        return cands
+
+    def barrier(self, F: list[Poly], u_desc: str) -> tuple[list[tuple[Poly, Poly, list[CertRecord]]], list[str]]:
+        """Barrier search B(u) for a fixed policy.
+
+        Returns the certified ``(h, Z, certificates)`` of every round, smallest set first, and notes:
+        the caller takes the largest set on which the evaluation holds with delta = 0.
+        """
+        notes: list[str] = []
+        h: Poly | None = None
+        Z: Poly | None = None
+        for cand in self.initial_barrier_guess(F):
+            st = self.z_step(cand, F)
+            if st.ok:
+                h, Z = cand, st.values["Z"]
+                break
+        if h is None:
+            # Prajna's convex form: Z = 0 (dh/dt >= 0 globally), h free
+            Z = Poly.zero(self.names)
+            st = self.h_step(F, Z, None, u_desc)
+            if not st.ok:
+                raise InfeasibleError(
+                    f"no barrier certificate for {u_desc} at degree {self.deg.barrier} "
+                    f"(Lyapunov-level start and the global Prajna form both failed: {st.status})",
+                    condition="C4/C5/C6", suggestion="raise degrees.barrier, or start from a more conservative policy",
+                )
+            notes.append("initial barrier from the global (Z = 0) form")
+            return [(st.values["h"], Z, st.records)], notes
+        out: list[tuple[Poly, Poly, list[CertRecord]]] = []
+        fb = self.fixed_barrier_records(h)
+        if fb.ok:
+            st = self.z_step(h, F)
+            out.append((h, Z, [self.c4_record(st, u_desc)] + fb.records))
+        # alternate h step / Z step to enlarge the set
+        area = safe_set_size(h, self.P) or 0.0
+        for _ in range(self.o.barrier_rounds):
+            st = self.h_step(F, Z, h, u_desc)
+            if not st.ok:
+                break
+            h = st.values["h"]
+            out.append((h, Z, st.records))
+            zs = self.z_step(h, F)
+            area_new = safe_set_size(h, self.P) or 0.0
+            if not zs.ok or area_new <= area * (1 + 1e-2):
+                break
+            area = area_new
+            Z = zs.values["Z"]
+        if not out:
+            raise InfeasibleError(f"the initial barrier guess fails C5/C6 ({fb.status})", condition="C5/C6",
+                                  suggestion="raise degrees.barrier")
+        return out, notes
+
+    # ------------------------------------------------------------ evaluation
+    def evaluate(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool) -> _Step:
+        """E(u, h): min int_Omega V (+ K_delta delta^2) s.t. C1, C2 (on {h >= 0}), C3."""
+        P, B, o = self.P, self.B, self.o
+        F = B.closed_loop(u)
+        prog = SOSProgram(self.names)
+        V = prog.new_poly(_mons(self.n, 2, self.deg.value), "V")
+        e1 = V - _sq_norm(self.names) * o.eps_V
+        prog.add_sos(e1, "C1", B.margin(AffinePoly.from_poly(_sq_norm(self.names))))
+        rest = AffinePoly.from_poly(-P.q - B.uRu(u))
+        e2 = -V.lie(F) + rest
+        delta = None
+        if allow_delta:
+            delta = prog.new_scalar("delta", nonneg=True)
+            e2 = e2 + delta
+        mults2: dict[str, str] = {}
+        localized = o.localize and not self.trivial
+        if localized:
+            d2 = max(e2.degree(), 0)
+            sP = B.sos_mult(prog, B.mdeg(d2, h.degree()), "C2_sigma_P", vanish=True)
+            e2 = e2 - sP * h
+            mults2["sigma_P"] = "C2_sigma_P"
+        prog.add_sos(e2, "C2", B.margin(rest))
+        mults3: dict[str, str] = {}
+        use_c3 = V_prev is not None and o.monotone != "off"
+        if use_c3:
+            e3 = AffinePoly.from_poly(V_prev) - V
+            if o.monotone == "local" and not self.trivial:
+                sM = B.sos_mult(prog, B.mdeg(self.deg.value, h.degree()), "C3_sigma_M", vanish=True)
+                e3 = e3 - sM * h
+                mults3["sigma_M"] = "C3_sigma_M"
+            prog.add_sos(e3, "C3", 0.0)
+        w = self.moments(V.exps)
+        scale = abs(self.int_box(V_prev)) if V_prev is not None else float(w @ np.ones(len(w)))
+        scale = scale if scale > 0 else 1.0
+        obj = prog.linear(V, w) / scale
+        if delta is not None:
+            obj = obj + o.K_delta * prog._cp.square(prog.variable_vector(delta)[0]) / scale
+        prog.minimize(obj)
+        res = B.solve(prog)
+        if not res.ok:
+            return _Step(False, res.status, result=res)
+        Vp = _clean(res.value(V))
+        dval = max(res.scalar(delta), 0.0) if delta is not None else 0.0
+        region = "on {h >= 0}" if localized else "everywhere"
+        recs = [
+            B.record("C1", "C1", "V is positive definite: V >= eps_V |x|^2", res, "C1", {}, {"eps_V": o.eps_V}),
+            B.record("C2", "C2", f"dV/dt <= -q - u'Ru + delta {region} (delta = {dval:.3g})", res, "C2", mults2,
+                     {"delta": dval}),
+        ]
+        if use_c3:
+            where = "on {h >= 0}" if mults3 else "everywhere"
+            recs.append(B.record("C3", "C3", f"V <= V_prev {where}", res, "C3", mults3, {}))
+        return _Step(True, res.status, recs, {"V": Vp, "delta": dval}, res)
+
+    def evaluate_with_fallback(self, u: list[Poly], h: Poly, V_prev: Poly | None) -> _Step:
+        st = self.evaluate(u, h, V_prev, allow_delta=False)
+        if st.ok:
+            return st
+        st2 = self.evaluate(u, h, V_prev, allow_delta=True)
+        if st2.ok:
+            st2.values["note"] = f"C2 infeasible with delta = 0 ({st.status}); relaxed: delta = {st2.values['delta']:.3g}"
+        return st2
+
+    # ------------------------------------------------------------ improvement
+    def performance_policy(self, V: Poly) -> list[Poly]:
+        """u^p = -1/2 R^-1 (dV/dx g)'."""
+        P = self.P
+        grad = V.gradient()
+        LgV = []
+        for j in range(P.m):
+            acc = Poly.zero(self.names)
+            for i in range(self.n):
+                if P.g[i][j].nterms and grad[i].nterms:
+                    acc = acc + grad[i] * P.g[i][j]
+            LgV.append(acc)
+        Rinv = np.linalg.inv(P.R)
+        up = []
+        for a in range(P.m):
+            acc = Poly.zero(self.names)
+            for b in range(P.m):
+                if Rinv[a, b] != 0 and LgV[b].nterms:
+                    acc = acc + LgV[b] * (-0.5 * Rinv[a, b])
+            up.append(_clean(acc))
+        return up
+
+    def improve(self, V: Poly, h: Poly) -> list[tuple[list[Poly], list[Poly], Poly, Poly, list[CertRecord], float]]:
+        """Step 2: alternate 2.1 (u_safe, Z | h) and 2.2 (h | u_safe, Z).
+
+        Returns the certified (policy, u_safe, h, Z, barrier certificates, intervention) pairs, the latest last.
+        """
+        up = self.performance_policy(V)
+        if self.trivial:
+            zero = [Poly.zero(self.names) for _ in up]
+            return [(up, zero, h, Poly.zero(self.names), [], 0.0)]
+        Fp = self.P.closed_loop(up)
+        out = []
+        prev_int = None
+        for _ in range(max(1, self.o.alternation_rounds)):
+            st = self.z_step(h, Fp, g_free=True)
+            if not st.ok:
+                break
+            us, Z, inter = st.values["u_safe"], st.values["Z"], st.values["intervention"]
+            u = [_clean(a + b) for a, b in zip(up, us)]
+            F = self.P.closed_loop(u)
+            c4 = self.c4_record(st, "u")
+            fixed = self.fixed_barrier_records(h)
+            if fixed.ok:
+                out.append((u, us, h, Z, [c4] + fixed.records, inter))
+            hs = self.h_step(F, Z, h, "u")
+            if not hs.ok:
+                break
+            h = hs.values["h"]
+            out.append((u, us, h, Z, hs.records, inter))
+            if prev_int is not None and abs(prev_int - inter) <= self.o.tolerance * max(abs(prev_int), 1e-12):
+                break
+            prev_int = inter
+        return out
+
+    # ------------------------------------------------------------ Algorithm 1
+    def run(self, on_iterate: Callable[[Iterate], None] | None = None) -> SynthesisResult:
+        P, o = self.P, self.o
+        iterates: list[Iterate] = []
+        notes: list[str] = []
+        source = "given"
+
+        def emit(it: Iterate) -> None:
+            if on_iterate is not None:
+                on_iterate(it)  # may raise (e.g. verification failure): the iterate is then not kept
+            iterates.append(it)
+            self.progress({
+                "iteration": it.index, "int_V": it.int_V, "delta": it.delta, "intervention": it.intervention,
+                "safe_area": it.safe_area, "time": sum(it.times.values()),
+            })
+
+        t0 = time.perf_counter()
+        u0 = P.initial_policy
+        if P.m == 0:
+            F = list(P.f)
+            if self.trivial:
+                h, Z, recs, bn = self.trivial_h(), Poly.zero(self.names), [], ["no unsafe sets: h = 1"]
+            else:
+                cands, bn = self.barrier(F, "the autonomous dynamics")
+                h, Z, recs = cands[-1]
+            it = Iterate(0, None, h, Z, None, 0.0, None, None, safe_set_size(h, P), recs, notes=bn,
+                         times={"total": time.perf_counter() - t0})
+            emit(it)
+            return SynthesisResult(iterates, "certified", "barrier certified for the autonomous system", notes)
+        if u0 is None:
+            u0 = lqr_policy(P)
+            source = "lqr"
+            notes.append("no initial_policy given: started from the LQR policy of the linearization")
+        F0 = P.closed_loop(u0)
+        try:
+            if self.trivial:
+                bcands, bn = [(self.trivial_h(), Poly.zero(self.names), [])], ["no unsafe sets: h = 1, C2/C4 global"]
+            else:
+                bcands, bn = self.barrier(F0, "u0")
+        except InfeasibleError as exc:
+            return SynthesisResult(iterates, "failed", str(exc), notes, source, exc)
+        ev = None
+        for h, Z, brecs in reversed(bcands):
+            ev = self.evaluate(u0, h, None, allow_delta=False)
+            if ev.ok:
+                break
+        if ev is None or not ev.ok:
+            h, Z, brecs = bcands[0]
+            ev = self.evaluate_with_fallback(u0, h, None)
+        if not ev.ok:
+            exc = InfeasibleError(
+                f"C2 (performance) infeasible for the initial policy even with delta > 0 ({ev.status})",
+                condition="C2", suggestion="raise degrees.value (and the multiplier degree)",
+            )
+            return SynthesisResult(iterates, "failed", str(exc), notes, source, exc)
+        V = ev.values["V"]
+        it = Iterate(0, u0, h, Z, V, ev.values["delta"], self.int_box(V), None, safe_set_size(h, P),
+                     brecs + ev.records, None, bn + ([ev.values["note"]] if "note" in ev.values else []),
+                     {"total": time.perf_counter() - t0})
+        emit(it)
+        status, message = "certified", "converged"
+        for i in range(1, o.max_iterations + 1):
+            t1 = time.perf_counter()
+            cands = self.improve(V, h)
+            if not cands:
+                message = f"iteration {i}: policy improvement infeasible (C4 with u_safe of degree {self.deg.safe_input})"
+                notes.append(message + "; kept the last certified iterate (raise degrees.safe_input or degrees.barrier)")
+                break
+            chosen = None
+            ev = None
+            for cand in reversed(cands):
+                u, us, hc, Zc, recs, inter = cand
+                e = self.evaluate(u, hc, V, allow_delta=False)
+                if e.ok:
+                    chosen, ev = cand, e
+                    break
+            extra_note = []
+            if chosen is None:
+                u, us, hc, Zc, recs, inter = cands[-1]
+                ev = self.evaluate_with_fallback(u, hc, V)
+                if not ev.ok:
+                    message = f"iteration {i}: policy evaluation infeasible (C2/C3: {ev.status})"
+                    notes.append(message + "; kept the last certified iterate (raise degrees.value)")
+                    break
+                chosen = cands[-1]
+                extra_note.append(ev.values.get("note", ""))
+            u, us, hc, Zc, recs, inter = chosen
+            Vn = ev.values["V"]
+            int_new = self.int_box(Vn)
+            it = Iterate(i, u, hc, Zc, Vn, ev.values["delta"], int_new, inter, safe_set_size(hc, P),
+                         recs + ev.records, us, [n for n in extra_note if n], {"total": time.perf_counter() - t1})
+            emit(it)
+            int_old = iterates[-2].int_V
+            V, h = Vn, hc
+            if int_old is not None and abs(int_old - int_new) <= o.tolerance * abs(int_old):
+                message = f"converged after {i} iterations (relative change of int V below {o.tolerance:g})"
+                break
+        else:
+            message = f"stopped at max_iterations = {o.max_iterations}"
+        if iterates[-1].delta > 0:
+            status = "no_cost_bound"
+            message += f"; final delta = {iterates[-1].delta:.3g} > 0: no cost bound"
+        return SynthesisResult(iterates, status, message, notes, source)
+
+
+def lqr_policy(problem: Problem) -> list[Poly]:
+    """LQR of the linearization at the origin (q's quadratic part as the state weight)."""
+    from scipy.linalg import solve_continuous_are
+
+    n, m = problem.n, problem.m
+    A = np.zeros((n, n))
+    Bm = np.zeros((n, m))
+    zero = np.zeros(n)
+    for i in range(n):
+        for j in range(n):
+            e = [0] * n
+            e[j] = 1
+            A[i, j] = float(problem.f[i].coefficient(e))
+        for j in range(m):
+            Bm[i, j] = float(problem.g[i][j].evaluate(zero))
+    Hq, _, _ = quadratic_part(problem.q)
+    Qw = Hq + 1e-6 * np.eye(n)
+    try:
+        Pr = solve_continuous_are(A, Bm, Qw, problem.R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise InfeasibleError(f"the linearization is not stabilizable ({exc}); give an initial_policy",
+                              condition="initial policy") from None
+    K = np.linalg.solve(problem.R, Bm.T @ Pr)
+    names = problem.states
+    return [Poly(names, np.eye(n, dtype=np.int64), -K[j]) for j in range(m)]

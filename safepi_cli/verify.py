@@ -1,0 +1,372 @@
+"""Prove or refute every claim of a result file, without a solver.
+
+For every certificate the verifier
+
+1. rebuilds the certified polynomial from the stored problem (f, g, q, R, sets) and the iterate
+   (V, h, u, Z, delta, multipliers) in exact rational arithmetic — a stored "certified polynomial"
+   is never trusted;
+2. projects the stored Gram matrix exactly onto ``{Q : m' Q m = p}`` (the coefficient map is
+   diagonal over monomial pairs: the least-norm correction spreads each coefficient residual
+   equally over its pairs) and proves the result PSD by exact rational LDL' (tier ``exact``), or
+   for large blocks by a floating-point Cholesky with a proven rounding margin (tier ``rigorous``);
+3. proves every multiplier Gram matrix PSD the same way (multipliers are defined by their Gram).
+
+What is trusted: the stored problem data (its sha256 ties it to the YAML) and Python's integer
+arithmetic.  What is recomputed: everything else.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any
+
+import numpy as np
+
+from .certificate import KINDS, CertRecord, Context, closed_loop_context
+from .errors import InputError
+from .poly import Poly
+from .result import poly_from_json
+from .sos import GramRecord, gram_poly
+
+EXACT_LIMIT = 60  # Gram blocks up to this size are checked in exact rational arithmetic
+TIERS = ("exact", "rigorous", "numeric", "failed")
+
+
+@dataclass
+class TermProof:
+    """The outcome for one Gram matrix."""
+
+    tier: str
+    margin: float
+    detail: str = ""
+
+
+@dataclass
+class CertCheck:
+    """The outcome for one certificate of one iterate."""
+
+    iterate: int
+    id: str
+    name: str
+    claim: str
+    tier: str
+    margin: float
+    detail: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.tier != "failed"
+
+
+@dataclass
+class Report:
+    """All checks of a result file."""
+
+    checks: list[CertCheck] = field(default_factory=list)
+    statements: list[str] = field(default_factory=list)
+    counterexamples: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return all(c.ok for c in self.checks) and not self.counterexamples
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "ok": self.ok,
+            "seconds": round(self.seconds, 3),
+            "checks": [c.__dict__ | {"ok": c.ok} for c in self.checks],
+            "statements": self.statements,
+            "counterexamples": self.counterexamples,
+        }
+
+
+# ---------------------------------------------------------------- exact linear algebra
+
+
+def to_fraction_matrix(Q: Any) -> list[list[Fraction]]:
+    rows = [[Fraction(float(v)) for v in row] for row in Q]
+    k = len(rows)
+    return [[(rows[i][j] + rows[j][i]) / 2 for j in range(k)] for i in range(k)]
+
+
+def ldl_min_pivot(A: list[list[Fraction]]) -> tuple[bool, Fraction]:
+    """Exact LDL': is the symmetric rational matrix A PSD? Returns (psd, smallest pivot)."""
+    k = len(A)
+    M = [row[:] for row in A]
+    min_piv: Fraction | None = None
+    for c in range(k):
+        piv = M[c][c]
+        if piv < 0:
+            return False, piv
+        if piv == 0:
+            if any(M[r][c] != 0 for r in range(c + 1, k)):
+                return False, piv
+            min_piv = piv
+            continue
+        min_piv = piv if min_piv is None else min(min_piv, piv)
+        row_c = M[c]
+        for r in range(c + 1, k):
+            f = M[r][c]
+            if f == 0:
+                continue
+            f = f / piv
+            row_r = M[r]
+            for j in range(c + 1, k):
+                if row_c[j]:
+                    row_r[j] -= f * row_c[j]
+    return True, (min_piv if min_piv is not None else Fraction(0))
+
+
+def rigorous_psd(A: np.ndarray) -> tuple[bool, float]:
+    """Floating-point proof of positive definiteness: Cholesky of ``A - c I`` with a rounding margin.
+
+    If the floating-point Cholesky of ``M = A - c I`` succeeds, ``M + E`` is PSD with
+    ``|E_ij| <= gamma_{k+1} sqrt(M_ii M_jj)`` (Demmel); so A is PSD when ``c`` exceeds
+    ``k * gamma_{k+1} * max M_ii`` plus the error of rounding A to floating point.
+    """
+    k = A.shape[0]
+    u = np.finfo(float).eps / 2
+    lam = float(np.linalg.eigvalsh(A).min())
+    if lam <= 0:
+        return False, lam
+    c = 0.5 * lam
+    M = A - c * np.eye(k)
+    gamma = (k + 1) * u / (1 - (k + 1) * u)
+    err = k * gamma * float(np.max(np.diag(M))) + k * u * float(np.max(np.abs(A)))
+    try:
+        np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        return False, lam
+    return c > err, c - err
+
+
+def project_gram(p: Poly, basis: np.ndarray, Q: list[list[Fraction]]) -> tuple[list[list[Fraction]] | None, str]:
+    """Least-norm exact correction of Q so that ``m' Q m = p``; None when p is not representable."""
+    k = basis.shape[0]
+    classes: dict[tuple[int, ...], list[tuple[int, int]]] = {}
+    rows = [tuple(r) for r in basis.tolist()]
+    for i in range(k):
+        for j in range(k):
+            classes.setdefault(tuple(a + b for a, b in zip(rows[i], rows[j])), []).append((i, j))
+    target = p.as_dict()
+    for mono, c in target.items():
+        if mono not in classes and c != 0:
+            return None, f"monomial {mono} of the polynomial is not a product of two basis monomials"
+    out = [row[:] for row in Q]
+    for mono, pairs in classes.items():
+        s = sum((Q[i][j] for i, j in pairs), Fraction(0))
+        r = Fraction(target.get(mono, 0)) - s
+        if r:
+            corr = r / len(pairs)
+            for i, j in pairs:
+                out[i][j] += corr
+    return out, ""
+
+
+def prove_gram(p: Poly | None, basis: np.ndarray, gram: Any, tier: str = "exact") -> TermProof:
+    """Prove ``p = m' Q m`` with Q PSD after exact projection (``p=None``: Q defines the polynomial)."""
+    k = basis.shape[0]
+    if k == 0:
+        if p is None or all(c == 0 for c in p.coefs.tolist()):
+            return TermProof("exact", float("inf"), "identically zero")
+        return TermProof("failed", 0.0, "empty basis but the polynomial is not zero")
+    Qf = np.asarray(gram, dtype=float)
+    if Qf.shape != (k, k) or not np.all(np.isfinite(Qf)):
+        return TermProof("failed", 0.0, "Gram matrix shape does not match the basis")
+    if tier == "numeric":
+        resid = 0.0
+        if p is not None:
+            resid = float(np.max(np.abs((gram_poly(basis, Qf, p.names) - p.to_float()).coefs), initial=0.0))
+        lam = float(np.linalg.eigvalsh(0.5 * (Qf + Qf.T)).min())
+        ok = lam >= -1e-9 and resid <= 1e-6
+        return TermProof("numeric" if ok else "failed", lam, f"residual {resid:.2e}")
+    Q = to_fraction_matrix(Qf)
+    if p is not None:
+        Q, why = project_gram(p, basis, Q)
+        if Q is None:
+            return TermProof("failed", 0.0, why)
+    if k <= EXACT_LIMIT and tier == "exact":
+        ok, piv = ldl_min_pivot(Q)
+        if ok:
+            return TermProof("exact", float(piv))
+        return TermProof("failed", float(piv), f"not PSD after exact projection (pivot {float(piv):.3g})")
+    A = np.array([[float(v) for v in row] for row in Q])
+    ok, margin = rigorous_psd(A)
+    if ok:
+        return TermProof("rigorous", margin)
+    return TermProof("failed", margin, f"not provably PSD (eigenvalue bound {margin:.3g})")
+
+
+# ---------------------------------------------------------------- result file → checks
+
+
+@dataclass
+class ProblemData:
+    names: tuple[str, ...]
+    inputs: tuple[str, ...]
+    f: list[Poly]
+    g: list[list[Poly]]
+    q: Poly | None
+    R: np.ndarray
+    unsafe: list[list[Poly]]
+    initial: list[Poly]
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    @property
+    def m(self) -> int:
+        return len(self.inputs)
+
+
+def problem_data(d: dict[str, Any]) -> ProblemData:
+    try:
+        names = tuple(d["states"])
+        inputs = tuple(d.get("inputs", []))
+        f = [poly_from_json(p, names, f"problem.f[{i}]") for i, p in enumerate(d["f"])]
+        g = [[poly_from_json(p, names, f"problem.g[{i}][{j}]") for j, p in enumerate(row)] for i, row in enumerate(d["g"])]
+        q = poly_from_json(d["q"], names, "problem.q") if d.get("q") else None
+        R = np.array(d.get("R", []), dtype=float).reshape(len(inputs), len(inputs))
+        unsafe = [[poly_from_json(p, names, f"problem.unsafe[{j}]") for p in S["polys"]] for j, S in enumerate(d["unsafe"])]
+        init = d.get("initial_set")
+        initial = [poly_from_json(p, names, "problem.initial_set") for p in init["polys"]] if init else []
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"problem section is malformed: {exc}") from None
+    if len(f) != len(names) or any(len(row) != len(inputs) for row in g) or len(g) != len(names):
+        raise InputError("problem section: f and g do not match the states and inputs")
+    return ProblemData(names, inputs, f, g, q, R, unsafe, initial)
+
+
+def _gram_json(d: dict[str, Any], names: tuple[str, ...], where: str) -> GramRecord:
+    try:
+        basis = np.array(d["basis"], dtype=np.int64).reshape(-1, len(names))
+        gram = np.array(d["gram"], dtype=float).reshape(basis.shape[0], basis.shape[0])
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{where}: malformed basis/gram") from None
+    return GramRecord(where, basis, gram)
+
+
+def _record(c: dict[str, Any], names: tuple[str, ...], where: str) -> CertRecord:
+    mults = {k: _gram_json(v, names, f"{where}.multipliers.{k}") for k, v in c.get("multipliers", {}).items()}
+    data = dict(c.get("data", {}))
+    data["names"] = list(names)
+    return CertRecord(c.get("id", "?"), c.get("name", "?"), c.get("claim", ""), _gram_json(c["sos"], names, where),
+                      mults, data, c.get("solver", {}))
+
+
+def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | None, tier: str = "exact") -> list[CertCheck]:
+    """Check every certificate of one iterate (``prev``: the iterate before, for C3)."""
+    names = pd.names
+    idx = int(it.get("index", -1))
+    where = f"iterates[{idx}]"
+
+    def poly(key: str, src: dict[str, Any] | None = None) -> Poly | None:
+        src = it if src is None else src
+        v = src.get(key)
+        return None if v is None else poly_from_json(v, names, f"{where}.{key}").exact()
+
+    policy_json = it.get("policy")
+    policy = None if policy_json is None else [poly_from_json(p, names, f"{where}.policy").exact() for p in policy_json]
+
+    class _PD:  # adapter for closed_loop_context
+        n, m, f, g, R = pd.n, pd.m, pd.f, pd.g, pd.R
+
+    F, uRu = closed_loop_context(_PD, policy, exact=True)
+    ctx = Context(
+        names=names, F=F, q=pd.q.exact() if pd.q is not None else None, uRu=uRu, V=poly("V"),
+        V_prev=poly("V", prev) if prev is not None else None, h=poly("h"),
+        delta=Fraction(float(it.get("delta", 0.0))),
+        unsafe=[[p.exact() for p in S] for S in pd.unsafe], initial=[p.exact() for p in pd.initial],
+    )
+    out = []
+    for k, c in enumerate(it.get("certificates", [])):
+        rec = _record(c, names, f"{where}.certificates[{k}]")
+        kind = KINDS.get(rec.kind)
+        if kind is None:
+            out.append(CertCheck(idx, rec.kind, rec.name, rec.claim, "failed", 0.0, "unknown certificate kind"))
+            continue
+        local = Context(**ctx.__dict__)
+        local.eps_V = Fraction(float(rec.data.get("eps_V", 0.0)))
+        local.eps_h = Fraction(float(rec.data.get("eps_h", 0.0)))
+        if rec.kind == "C4":
+            z = rec.data.get("Z")
+            local.Z = poly_from_json(z, names, f"{where}.C4.Z").exact() if z else Poly.zero(names, True)
+        if rec.kind == "C2":
+            local.delta = Fraction(float(rec.data.get("delta", it.get("delta", 0.0))))
+            if local.delta != ctx.delta:
+                out.append(CertCheck(idx, "C2", rec.name, rec.claim, "failed", 0.0, "delta differs from the iterate's"))
+                continue
+        try:
+            missing = _missing(rec.kind, local)
+            if missing:
+                raise InputError(f"{where}: {rec.kind} needs {missing}")
+            p = kind.polynomial(local, rec, exact=True)
+        except (KeyError, IndexError, ValueError) as exc:
+            out.append(CertCheck(idx, rec.kind, rec.name, rec.claim, "failed", 0.0, f"cannot rebuild: {exc}"))
+            continue
+        proofs = [prove_gram(p, rec.sos.basis, rec.sos.gram, tier)]
+        proofs += [prove_gram(None, g.basis, g.gram, tier) for g in rec.multipliers.values()]
+        if rec.kind == "C6" and not (ctx.h is not None and ctx.h.evaluate(np.zeros(len(names), dtype=object)) > 0):
+            proofs.append(TermProof("failed", 0.0, "h(0) <= 0: the origin is not inside the safe set"))
+        worst = max(proofs, key=lambda t: TIERS.index(t.tier))
+        margin = min(t.margin for t in proofs)
+        detail = "; ".join(t.detail for t in proofs if t.detail and t.tier == "failed") or worst.detail
+        out.append(CertCheck(idx, rec.kind, rec.name, rec.claim, worst.tier, margin, detail))
+    return out
+
+
+def _missing(kind: str, ctx: Context) -> str:
+    need = {"C1": ["V"], "C2": ["V", "F", "q", "uRu"], "C3": ["V", "V_prev"], "C4": ["h", "F"], "C5": ["h"], "C6": ["h"]}
+    for attr in need.get(kind, []):
+        if getattr(ctx, attr) is None:
+            return attr
+    return ""
+
+
+def statements(pd: ProblemData, it: dict[str, Any], checks: list[CertCheck]) -> list[str]:
+    """What the certificates of one iterate prove, in words."""
+    ok = {c.id for c in checks if c.ok} - {c.id for c in checks if not c.ok}
+    ids = {c.id for c in checks}
+    idx = it.get("index")
+    out = []
+    eps = {c.name: c for c in checks if c.id == "C5"}
+    if not pd.unsafe:
+        out.append(f"iterate {idx}: no unsafe sets: every state is safe (h = 1)")
+    elif "C4" in ok:
+        avoided = [c.name.split("_")[-1] for c in eps.values() if c.ok]
+        text = f"iterate {idx}: {{h >= 0}} is forward invariant under the policy"
+        if avoided and len(avoided) == len(pd.unsafe):
+            text += " and avoids every unsafe set (" + ", ".join(f"set {a}" for a in avoided) + ") with h <= -eps_h"
+        out.append(text)
+    if "C6" in ok:
+        out.append(f"iterate {idx}: the initial set and the origin lie inside the safe set")
+    delta = float(it.get("delta", 0.0))
+    if it.get("V") is not None:
+        if delta > 0 and "C2" in ids:
+            out.append(f"iterate {idx}: delta = {delta:.3g} > 0: no cost bound (only dV/dt <= -r + delta)")
+        elif {"C1", "C2"} <= ok and (not pd.unsafe or "C4" in ok):
+            out.append(f"iterate {idx}: J(x0, u) <= V(x0) for all x0 in the safe set")
+    if "C3" in ok:
+        out.append(f"iterate {idx}: V <= V_prev (improvement)")
+    return out
+
+
+def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "exact") -> Report:
+    """Verify every iterate of a result dict (or the final one only)."""
+    t0 = time.perf_counter()
+    pd = problem_data(data["problem"])
+    its = data.get("iterates", [])
+    rep = Report()
+    chosen = range(len(its))
+    if final_only and its:
+        chosen = range(len(its) - 1, len(its))
+    for i in chosen:
+        checks = verify_iterate(pd, its[i], its[i - 1] if i > 0 else None, tier)
+        rep.checks += checks
+        rep.statements += statements(pd, its[i], checks)
+    rep.seconds = time.perf_counter() - t0
+    return rep

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -418,7 +419,9 @@ class SOSProgram:
         res = SOSResult(status="solver_crash", solver=solver.lower(), formulate_time=formulate)
         t1 = time.perf_counter()
         try:
-            prob.solve(solver=name, **(settings or {}))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "solution may be inaccurate": the status says so
+                prob.solve(solver=name, **(settings or {}))
         except cp.error.SolverError as exc:
             res.status, res.message = "numerical_error", str(exc)
         except (KeyboardInterrupt, SystemExit):

@@ -1,0 +1,157 @@
+"""The `safepi` command line: each command parses, calls one library function, prints.
+
+Library errors (:class:`~safepi_cli.errors.SafepiError`) become exit codes here and only here.
+Heavy imports (cvxpy, casadi, matplotlib) happen inside the commands, so `safepi --help` is fast.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from .errors import SafepiError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Safety-certified policy iteration: certified safe policies, value functions and barriers.",
+    pretty_exceptions_enable=False,
+)
+
+
+def _console(quiet: bool = False) -> Any:
+    from rich.console import Console
+
+    return Console(stderr=False, quiet=quiet, highlight=False)
+
+
+def _run(fn: Callable[[], int]) -> None:
+    """Run a command body; turn safepi errors into messages and exit codes."""
+    try:
+        code = fn()
+    except SafepiError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(exc.exit_code) from None
+    raise typer.Exit(code)
+
+
+def _fmt(x: Any, digits: int = 6) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+@app.command()
+def solve(
+    problem: Path = typer.Argument(..., help="problem YAML file"),
+    out: Path = typer.Option(Path("results"), "--out", help="output directory (results/<name>/)"),
+    solver: str = typer.Option(None, "--solver", help="clarabel (default), scs or mosek"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress or tables"),
+    no_plots: bool = typer.Option(False, "--no-plots", help="do not simulate and draw the figures"),
+) -> None:
+    """Solve a problem: write results/<name>/result.json (a certificate) and exit 0 when certified."""
+
+    def body() -> int:
+        from .pipeline import solve as run_solve
+        from .spec import load_problem
+
+        overrides = {"solver": solver} if solver else None
+        prob = load_problem(problem, overrides)
+        con = _console(quiet)
+        table = _progress_table()
+        rows: list[dict[str, Any]] = []
+
+        def progress(row: dict[str, Any]) -> None:
+            rows.append(row)
+            con.print(
+                f"iter {row['iteration']:>2}  int V {_fmt(row['int_V'])}  delta {_fmt(row['delta'], 3)}  "
+                f"u_safe {_fmt(row['intervention'], 3)}  set {_fmt(row['safe_area'], 4)}  {row['time']:.1f}s",
+                soft_wrap=True,
+            )
+
+        con.print(f"[bold]safepi solve[/bold] {prob.name}: n = {prob.n}, m = {prob.m}, {len(prob.unsafe)} unsafe set(s)")
+        outcome = run_solve(prob, out, progress)
+        res = outcome.result
+        for row in rows:
+            table.add_row(str(row["iteration"]), _fmt(row["int_V"]), _fmt(row["delta"], 3),
+                          _fmt(row["intervention"], 3), _fmt(row["safe_area"], 4), f"{row['time']:.2f}")
+        if rows:
+            con.print(table)
+        for note in res.notes:
+            con.print(f"note: {note}")
+        colour = "green" if res.status == "certified" else "red"
+        con.print(f"[{colour}]{res.status}[/{colour}]: {res.message}")
+        if res.failure is not None and res.failure.suggestion:
+            con.print(f"condition {res.failure.condition}: {res.failure.suggestion}")
+        con.print(f"wrote {outcome.path} ({outcome.wall:.1f} s, exact verification {outcome.verify_seconds:.2f} s)")
+        if res.status != "certified":
+            typer.echo(f"error: {prob.name}: {res.message}", err=True)
+        return outcome.exit_code
+
+    _run(body)
+
+
+def _progress_table() -> Any:
+    from rich.table import Table
+
+    t = Table(title="iterates (each fully certified)")
+    for col in ("iter", "int V", "delta", "intervention", "safe set size", "time [s]"):
+        t.add_column(col, justify="right")
+    return t
+
+
+@app.command()
+def verify(
+    result: Path = typer.Argument(..., help="result.json written by `safepi solve`"),
+    tier: str = typer.Option("exact", "--tier", help="exact | rigorous | numeric"),
+    final: bool = typer.Option(False, "--final", help="check the final iterate only"),
+    as_json: bool = typer.Option(False, "--json", help="print the report as JSON"),
+) -> None:
+    """Prove or refute every certificate in a result file, without a solver (exit 0 all hold, 1 a claim fails)."""
+
+    def body() -> int:
+        from .errors import InputError
+        from .result import read_result
+        from .verify import verify_result
+
+        if tier not in ("exact", "rigorous", "numeric"):
+            raise InputError(f"--tier: must be exact, rigorous or numeric, got {tier!r}")
+        data = read_result(result)
+        rep = verify_result(data, final_only=final, tier=tier)
+        if as_json:
+            typer.echo(json.dumps(rep.to_json(), indent=1))
+            return 0 if rep.ok else 1
+        from rich.table import Table
+
+        con = _console()
+        t = Table(title=f"verification of {result}")
+        for col in ("iter", "cert", "name", "tier", "margin", "claim / detail"):
+            t.add_column(col)
+        for c in rep.checks:
+            colour = "green" if c.ok else "red"
+            t.add_row(str(c.iterate), c.id, c.name, f"[{colour}]{c.tier}[/{colour}]", f"{c.margin:.3g}",
+                      c.detail if not c.ok else c.claim)
+        con.print(t)
+        for s in rep.statements:
+            con.print(f"proven: {s}")
+        for s in rep.counterexamples:
+            con.print(f"[red]counterexample[/red]: {s}")
+        con.print(f"{'all claims hold' if rep.ok else 'SOME CLAIMS FAIL'} ({rep.seconds:.2f} s)")
+        return 0 if rep.ok else 1
+
+    _run(body)
+
+
+def main() -> None:  # pragma: no cover - console entry
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

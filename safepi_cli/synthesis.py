@@ -532,7 +532,7 @@ class Synthesis:
         return out, notes
 
     # ------------------------------------------------------------ evaluation
-    def evaluate(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool) -> _Step:
+    def evaluate(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool, use_c3: bool = True) -> _Step:
         """E(u, h): min int_Omega V (+ K_delta delta^2) s.t. C1, C2 (on {h >= 0}), C3."""
         P, B, o = self.P, self.B, self.o
         F = B.closed_loop(u)
@@ -555,7 +555,7 @@ class Synthesis:
             mults2["sigma_P"] = "C2_sigma_P"
         prog.add_sos(e2, "C2", B.margin(rest))
         mults3: dict[str, str] = {}
-        use_c3 = V_prev is not None and o.monotone != "off"
+        use_c3 = use_c3 and V_prev is not None and o.monotone != "off"
         if use_c3:
             e3 = AffinePoly.from_poly(V_prev) - V
             if o.monotone == "local" and not self.trivial:
@@ -586,13 +586,26 @@ class Synthesis:
             recs.append(B.record("C3", "C3", f"V <= V_prev {where}", res, "C3", mults3, {}))
         return _Step(True, res.status, recs, {"V": Vp, "delta": dval}, res)
 
+    def evaluate_monotone(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool) -> _Step:
+        """E(u, h) with C3; when C3 makes it infeasible, without C3 (and say so)."""
+        st = self.evaluate(u, h, V_prev, allow_delta)
+        if st.ok or V_prev is None or self.o.monotone == "off":
+            return st
+        st2 = self.evaluate(u, h, V_prev, allow_delta, use_c3=False)
+        if st2.ok:
+            st2.values.setdefault("notes", []).append(
+                f"C3 (V <= V_prev) infeasible ({st.status}): evaluated without the monotonicity constraint")
+        return st2
+
     def evaluate_with_fallback(self, u: list[Poly], h: Poly, V_prev: Poly | None) -> _Step:
-        st = self.evaluate(u, h, V_prev, allow_delta=False)
+        """E(u, h) with delta = 0 first; relax delta only when that is infeasible (and say so)."""
+        st = self.evaluate_monotone(u, h, V_prev, allow_delta=False)
         if st.ok:
             return st
-        st2 = self.evaluate(u, h, V_prev, allow_delta=True)
+        st2 = self.evaluate_monotone(u, h, V_prev, allow_delta=True)
         if st2.ok:
-            st2.values["note"] = f"C2 infeasible with delta = 0 ({st.status}); relaxed: delta = {st2.values['delta']:.3g}"
+            st2.values.setdefault("notes", []).append(
+                f"C2 infeasible with delta = 0 ({st.status}); relaxed: delta = {st2.values['delta']:.3g} (no cost bound)")
         return st2
 
     # ------------------------------------------------------------ improvement
@@ -707,48 +720,55 @@ class Synthesis:
             return SynthesisResult(iterates, "failed", str(exc), notes, source, exc)
         V = ev.values["V"]
         it = Iterate(0, u0, h, Z, V, ev.values["delta"], self.int_box(V), None, safe_set_size(h, P),
-                     brecs + ev.records, None, bn + ([ev.values["note"]] if "note" in ev.values else []),
+                     brecs + ev.records, None, bn + ev.values.get("notes", []),
                      {"total": time.perf_counter() - t0})
         emit(it)
         status, message = "certified", "converged"
+        failure: InfeasibleError | None = None
         for i in range(1, o.max_iterations + 1):
             t1 = time.perf_counter()
             cands = self.improve(V, h)
             if not cands:
-                message = f"iteration {i}: policy improvement infeasible (C4 with u_safe of degree {self.deg.safe_input})"
-                notes.append(message + "; kept the last certified iterate (raise degrees.safe_input or degrees.barrier)")
+                failure = InfeasibleError(
+                    f"iteration {i}: policy improvement infeasible (C4 with u_safe of degree {self.deg.safe_input}); "
+                    f"kept the {len(iterates)} certified iterate(s)",
+                    condition="C4", suggestion="raise degrees.safe_input or degrees.barrier")
                 break
             chosen = None
             ev = None
             for cand in reversed(cands):
-                u, us, hc, Zc, recs, inter = cand
-                e = self.evaluate(u, hc, V, allow_delta=False)
+                e = self.evaluate_monotone(cand[0], cand[2], V, allow_delta=False)
                 if e.ok:
                     chosen, ev = cand, e
                     break
-            extra_note = []
             if chosen is None:
-                u, us, hc, Zc, recs, inter = cands[-1]
-                ev = self.evaluate_with_fallback(u, hc, V)
-                if not ev.ok:
-                    message = f"iteration {i}: policy evaluation infeasible (C2/C3: {ev.status})"
-                    notes.append(message + "; kept the last certified iterate (raise degrees.value)")
-                    break
                 chosen = cands[-1]
-                extra_note.append(ev.values.get("note", ""))
+                ev = self.evaluate_with_fallback(chosen[0], chosen[2], V)
+                if not ev.ok:
+                    failure = InfeasibleError(
+                        f"iteration {i}: policy evaluation infeasible even with delta > 0 ({ev.status}); "
+                        f"kept the {len(iterates)} certified iterate(s)",
+                        condition="C2", suggestion="raise degrees.value")
+                    break
             u, us, hc, Zc, recs, inter = chosen
             Vn = ev.values["V"]
             int_new = self.int_box(Vn)
+            int_old = iterates[-1].int_V
+            if int_old is not None and int_new > int_old and ev.values["delta"] <= iterates[-1].delta:
+                # no improvement (C3 had to be dropped and the bound got worse): keep the better iterate
+                message = f"converged after {i - 1} iterations (iteration {i} did not improve int V)"
+                break
             it = Iterate(i, u, hc, Zc, Vn, ev.values["delta"], int_new, inter, safe_set_size(hc, P),
-                         recs + ev.records, us, [n for n in extra_note if n], {"total": time.perf_counter() - t1})
+                         recs + ev.records, us, ev.values.get("notes", []), {"total": time.perf_counter() - t1})
             emit(it)
-            int_old = iterates[-2].int_V
             V, h = Vn, hc
             if int_old is not None and abs(int_old - int_new) <= o.tolerance * abs(int_old):
                 message = f"converged after {i} iterations (relative change of int V below {o.tolerance:g})"
                 break
         else:
             message = f"stopped at max_iterations = {o.max_iterations}"
+        if failure is not None:
+            return SynthesisResult(iterates, "failed", str(failure), notes, source, failure)
         if iterates[-1].delta > 0:
             status = "no_cost_bound"
             message += f"; final delta = {iterates[-1].delta:.3g} > 0: no cost bound"

@@ -16,6 +16,10 @@ from .poly import Poly
 
 MAX_POWER = 32
 MAX_LENGTH = 20_000
+#: Largest expansion (number of monomials) a power may produce, and largest number of
+#: term pairs a product may form: bounds the memory a short text can make us allocate.
+MAX_TERMS = 50_000
+MAX_PAIRS = 2_000_000
 
 
 def parse_poly(text: object, names: Sequence[str], where: str = "expression") -> Poly:
@@ -38,6 +42,8 @@ def parse_poly(text: object, names: Sequence[str], where: str = "expression") ->
     if isinstance(text, bool) or not isinstance(text, (str, int, float)):
         raise ParseError(f"{where}: expected an expression (text or number), got {type(text).__name__}")
     if isinstance(text, (int, float)):
+        if isinstance(text, int) and abs(text) > 2**1023:
+            raise ParseError(f"{where}: the number {text!r} is too large")
         if not math.isfinite(text):
             raise ParseError(f"{where}: the number {text!r} is not finite")
         return Poly.constant(names, float(text))
@@ -87,6 +93,8 @@ class _Builder:
             v = node.value
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise self.fail(node, "only numbers are allowed as constants")
+            if isinstance(v, int) and abs(v) > 2**1023:
+                raise self.fail(node, "number too large")
             if not math.isfinite(float(v)):
                 raise self.fail(node, "non-finite number")
             return Poly.constant(self.names, float(v))
@@ -101,11 +109,18 @@ class _Builder:
         if isinstance(node, ast.BinOp):
             if isinstance(node.op, ast.Pow):
                 base = self.build(node.left)
-                k = self._exponent(node.right)
+                k = self._exponent(node.right, node)
                 if base.degree() * k > 4 * MAX_POWER:
                     raise self.fail(node, "resulting degree too large")
+                nv = int((base.exps.sum(axis=0) > 0).sum()) if base.nterms else 0
+                if k > 1 and math.comb(nv + base.degree() * k, nv) > MAX_TERMS:
+                    raise self.fail(node, "expansion too large")
                 return base**k
             left, right = self.build(node.left), self.build(node.right)
+            if isinstance(node.op, ast.Mult) and (
+                left.nterms * right.nterms > MAX_PAIRS or left.degree() + right.degree() > 4 * MAX_POWER
+            ):
+                raise self.fail(node, "product too large")
             if isinstance(node.op, ast.Add):
                 return left + right
             if isinstance(node.op, ast.Sub):
@@ -126,18 +141,19 @@ class _Builder:
             raise self.fail(node, "attribute access is not allowed")
         raise self.fail(node, f"{type(node).__name__} is not allowed")
 
-    def _exponent(self, node: ast.AST) -> int:
+    def _exponent(self, node: ast.AST, power: ast.AST) -> int:
+        # errors quote the whole power (``x1**1000``), not just the exponent
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
-            raise self.fail(node, "negative exponents are not allowed")
+            raise self.fail(power, "negative exponents are not allowed")
         if not isinstance(node, ast.Constant) or isinstance(node.value, bool):
-            raise self.fail(node, "exponents must be non-negative integer literals")
+            raise self.fail(power, "exponents must be non-negative integer literals")
         v = node.value
         if isinstance(v, float) and v.is_integer():
             v = int(v)
         if not isinstance(v, int) or v < 0:
-            raise self.fail(node, "exponents must be non-negative integers")
+            raise self.fail(power, "exponents must be non-negative integers")
         if v > MAX_POWER:
-            raise self.fail(node, f"exponent {v} exceeds the limit {MAX_POWER}")
+            raise self.fail(power, f"exponent {v} exceeds the limit {MAX_POWER}")
         return v
 
 

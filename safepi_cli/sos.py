@@ -411,7 +411,9 @@ class SOSProgram:
         cons = list(self._extra)
         for _, p in self._eqs:
             if p.exps.shape[0]:
-                cons.append(self.variable_vector(p) == 0)
+                vec = self.variable_vector(p)
+                # without decision variables this is a numpy array: `== 0` must not compare elementwise
+                cons.append((vec if p.lin else cp.Constant(vec)) == 0)
         obj = cp.Minimize(self._objective if self._objective is not None else 0)
         prob = cp.Problem(obj, cons)
         formulate = time.perf_counter() - self._t0

@@ -109,40 +109,60 @@ def _progress_table() -> Any:
 
 @app.command()
 def verify(
-    result: Path = typer.Argument(..., help="result.json written by `safepi solve`"),
-    tier: str = typer.Option("exact", "--tier", help="exact | rigorous | numeric"),
-    final: bool = typer.Option(False, "--final", help="check the final iterate only"),
-    as_json: bool = typer.Option(False, "--json", help="print the report as JSON"),
+    result: Path = typer.Argument(..., help="result.json written by `safepi solve`, or a problem YAML with a claim:"),  # noqa: B008
+    tier: str = typer.Option("exact", "--tier", help="exact | rigorous | numeric"),  # noqa: B008
+    final: bool = typer.Option(False, "--final", help="check the final iterate only"),  # noqa: B008
+    as_json: bool = typer.Option(False, "--json", help="print the report as JSON"),  # noqa: B008
+    falsify: int = typer.Option(0, "--falsify", help="also falsify by sampling: N samples per check (YAML claims: 300)"),  # noqa: B008
+    seed: int = typer.Option(0, "--seed", help="seed of the falsifier"),  # noqa: B008
 ) -> None:
-    """Prove or refute every certificate in a result file, without a solver (exit 0 all hold, 1 a claim fails)."""
+    """Prove or refute every certificate in a result file, or check a published claim in a problem YAML.
+
+    Exit 0: all claims hold; 1: a claim fails (a certificate does not verify or a counterexample is found);
+    2: bad input.
+    """
 
     def body() -> int:
         from .errors import InputError
-        from .result import read_result
-        from .verify import verify_result
 
         if tier not in ("exact", "rigorous", "numeric"):
             raise InputError(f"--tier: must be exact, rigorous or numeric, got {tier!r}")
-        data = read_result(result)
-        rep = verify_result(data, final_only=final, tier=tier)
+        if falsify < 0:
+            raise InputError(f"--falsify: must be a non-negative number of samples, got {falsify}")
+        if result.suffix.lower() in (".yaml", ".yml"):
+            from .claim import check_claim
+            from .spec import load_problem
+
+            rep = check_claim(load_problem(result), falsify or 300, seed, tier).report
+            title = f"claim of {result}"
+        else:
+            from .result import read_result
+            from .verify import verify_result
+
+            rep = verify_result(read_result(result), final_only=final, tier=tier, falsify=falsify, seed=seed)
+            title = f"verification of {result}"
         if as_json:
             typer.echo(json.dumps(rep.to_json(), indent=1))
             return 0 if rep.ok else 1
         from rich.table import Table
 
         con = _console()
-        t = Table(title=f"verification of {result}")
+        t = Table(title=title)
         for col in ("iter", "cert", "name", "tier", "margin", "claim / detail"):
             t.add_column(col)
         for c in rep.checks:
             colour = "green" if c.ok else "red"
-            t.add_row(str(c.iterate), c.id, c.name, f"[{colour}]{c.tier}[/{colour}]", f"{c.margin:.3g}",
-                      c.detail if not c.ok else c.claim)
+            t.add_row("claim" if c.iterate < 0 else str(c.iterate), c.id, c.name, f"[{colour}]{c.tier}[/{colour}]",
+                      f"{c.margin:.3g}", c.detail if not c.ok else c.claim)
         con.print(t)
+        for s in rep.notes:
+            con.print(f"note: {s}", soft_wrap=True)
         for s in rep.statements:
-            con.print(f"proven: {s}")
+            con.print(f"[red]{s}[/red]" if "NOT proven" in s else f"proven: {s}", soft_wrap=True)
+        for s in rep.falsification:
+            con.print(f"falsification: {s}", soft_wrap=True)
         for s in rep.counterexamples:
-            con.print(f"[red]counterexample[/red]: {s}")
+            con.print(f"[red]counterexample[/red]: {s}", soft_wrap=True)
         con.print(f"{'all claims hold' if rep.ok else 'SOME CLAIMS FAIL'} ({rep.seconds:.2f} s)")
         return 0 if rep.ok else 1
 

@@ -67,6 +67,8 @@ class Report:
     checks: list[CertCheck] = field(default_factory=list)
     statements: list[str] = field(default_factory=list)
     counterexamples: list[str] = field(default_factory=list)
+    falsification: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
     seconds: float = 0.0
 
     @property
@@ -80,6 +82,8 @@ class Report:
             "checks": [c.__dict__ | {"ok": c.ok} for c in self.checks],
             "statements": self.statements,
             "counterexamples": self.counterexamples,
+            "falsification": self.falsification,
+            "notes": self.notes,
         }
 
 
@@ -150,7 +154,7 @@ def project_gram(p: Poly, basis: np.ndarray, Q: list[list[Fraction]]) -> tuple[l
     rows = [tuple(r) for r in basis.tolist()]
     for i in range(k):
         for j in range(k):
-            classes.setdefault(tuple(a + b for a, b in zip(rows[i], rows[j])), []).append((i, j))
+            classes.setdefault(tuple(a + b for a, b in zip(rows[i], rows[j], strict=True)), []).append((i, j))
     target = p.as_dict()
     for mono, c in target.items():
         if mono not in classes and c != 0:
@@ -327,46 +331,158 @@ def _missing(kind: str, ctx: Context) -> str:
     return ""
 
 
-def statements(pd: ProblemData, it: dict[str, Any], checks: list[CertCheck]) -> list[str]:
-    """What the certificates of one iterate prove, in words."""
+def statements(pd: ProblemData, it: dict[str, Any], checks: list[CertCheck],
+               unsafe_text: list[str] | None = None) -> list[str]:
+    """What the certificates of one iterate prove, in words (only what the checks that hold support).
+
+    Unsafe sets are numbered from 1 in the text (``C5_0`` proves avoidance of unsafe set 1).
+    """
     ok = {c.id for c in checks if c.ok} - {c.id for c in checks if not c.ok}
     ids = {c.id for c in checks}
     idx = it.get("index")
+    who = f"iterate {idx}" if idx is not None else "claim"
     out = []
-    eps = {c.name: c for c in checks if c.id == "C5"}
+    c5 = {c.name: c for c in checks if c.id == "C5"}
+    eps = {}
+    for cert in it.get("certificates", []):
+        if cert.get("id") == "C5":
+            eps[cert.get("name")] = float(cert.get("data", {}).get("eps_h", 0.0))
     if not pd.unsafe:
-        out.append(f"iterate {idx}: no unsafe sets: every state is safe (h = 1)")
+        out.append(f"{who}: no unsafe sets: every state is safe")
     elif "C4" in ok:
-        avoided = [c.name.split("_")[-1] for c in eps.values() if c.ok]
-        text = f"iterate {idx}: {{h >= 0}} is forward invariant under the policy"
-        if avoided and len(avoided) == len(pd.unsafe):
-            text += " and avoids every unsafe set (" + ", ".join(f"set {a}" for a in avoided) + ") with h <= -eps_h"
-        out.append(text)
+        for j in range(len(pd.unsafe)):
+            c = c5.get(f"C5_{j}")
+            txt = f" ({unsafe_text[j]})" if unsafe_text and j < len(unsafe_text) else ""
+            if c is not None and c.ok:
+                e = eps.get(c.name, 0.0)
+                margin = f"by margin eps_h = {e:g} (h <= -{e:g} there)" if e > 0 else "(h < 0 there: no margin)"
+                out.append(f"{who}: {{h >= 0}} is forward invariant under the policy and avoids unsafe set {j + 1}{txt} "
+                           f"{margin}")
+            else:
+                out.append(f"{who}: NOT proven: avoidance of unsafe set {j + 1}{txt} (no valid C5 certificate)")
+    else:
+        out.append(f"{who}: NOT proven: forward invariance of {{h >= 0}} (no valid C4 certificate): no safety claim")
     if "C6" in ok:
-        out.append(f"iterate {idx}: the initial set and the origin lie inside the safe set")
+        out.append(f"{who}: the initial set and the origin lie inside the safe set {{h >= 0}}")
     delta = float(it.get("delta", 0.0))
     if it.get("V") is not None:
         if delta > 0 and "C2" in ids:
-            out.append(f"iterate {idx}: delta = {delta:.3g} > 0: no cost bound (only dV/dt <= -r + delta)")
+            out.append(f"{who}: delta = {delta:.3g} > 0: no cost bound (only dV/dt <= -r + delta on the safe set)")
         elif {"C1", "C2"} <= ok and (not pd.unsafe or "C4" in ok):
-            out.append(f"iterate {idx}: J(x0, u) <= V(x0) for all x0 in the safe set")
+            where = "in the safe set {h >= 0}" if pd.unsafe else "in R^n"
+            out.append(f"{who}: J(x0) <= V(x0) for all x0 {where} (V > 0 is an upper bound on the cost of the policy)")
+        else:
+            out.append(f"{who}: NOT proven: the cost bound J(x0) <= V(x0) (needs C1, C2 and C4)")
     if "C3" in ok:
-        out.append(f"iterate {idx}: V <= V_prev (improvement)")
+        out.append(f"{who}: V <= V_prev (improvement over the previous iterate)")
     return out
 
 
-def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "exact") -> Report:
-    """Verify every iterate of a result dict (or the final one only)."""
-    t0 = time.perf_counter()
+def falsify_result(data: dict[str, Any], n: int, seed: int = 0, final_only: bool = False) -> tuple[list[str], list[str]]:
+    """Sample-based falsification (:mod:`safepi_cli.falsify`) of the iterates of a result dict.
+
+    Returns (counterexamples, summary lines), each as text.
+    """
+    from .falsify import falsify, subject_from_parts
+
     pd = problem_data(data["problem"])
     its = data.get("iterates", [])
+    chosen = range(len(its) - 1, len(its)) if final_only and its else range(len(its))
+    box = [tuple(map(float, b)) for b in data["problem"].get("domain") or [[-1, 1]] * pd.n]
+    texts = unsafe_texts(data)
+    horizon = float((data["problem"].get("simulate") or {}).get("horizon", 20.0))
+    ces: list[str] = []
+    summ: list[str] = []
+    for i in chosen:
+        it = its[i]
+        where = f"iterates[{it.get('index', i)}]"
+
+        def poly(key: str, it: dict[str, Any] = it, where: str = where) -> Poly | None:
+            v = it.get(key)
+            return None if v is None else poly_from_json(v, pd.names, f"{where}.{key}")
+
+        pol = it.get("policy")
+        policy = None if pol is None else [poly_from_json(p, pd.names, f"{where}.policy") for p in pol]
+        s = subject_from_parts(pd.names, pd.f, pd.g, pd.q, pd.R, policy, poly("h"), poly("V"),
+                               float(it.get("delta", 0.0)), pd.unsafe, texts, box, horizon,
+                               f"iterate {it.get('index', i)}")
+        rep = falsify(s, n, seed)
+        ces += [c.describe(pd.names) for c in rep.counterexamples]
+        summ += [f"iterate {it.get('index', i)}: {line}" for line in rep.summary]
+    return ces, summ
+
+
+def unsafe_texts(data: dict[str, Any]) -> list[str]:
+    """The unsafe sets as written in the problem file (one string per set)."""
+    out = []
+    for S in data.get("problem", {}).get("unsafe", []) or []:
+        t = S.get("text") if isinstance(S, dict) else None
+        out.append(" and ".join(map(str, t)) if t else "")
+    return out
+
+
+def required_certificates(pd: ProblemData, it: dict[str, Any]) -> list[str]:
+    """Certificate names an iterate must carry for its claims (C3 is optional: it may be dropped)."""
+    need = []
+    if pd.unsafe:
+        need.append("C4")
+        need += [f"C5_{j}" for j in range(len(pd.unsafe))]
+        if pd.initial:
+            need.append("C6")
+    if it.get("V") is not None:
+        need += ["C1", "C2"]
+    return need
+
+
+def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "exact", falsify: int = 0,
+                  seed: int = 0) -> Report:
+    """Verify every iterate of a result dict (or the final one only).
+
+    Parameters
+    ----------
+    data : dict
+        The result file as read by :func:`safepi_cli.result.read_result`.
+    final_only : bool
+        Check the final iterate only.
+    tier : str
+        ``exact`` (rational LDL'), ``rigorous`` (floating point with a proven margin) or ``numeric``.
+    falsify : int
+        When positive, also run the sampling falsifier with this many samples per check.
+    seed : int
+        Seed of the falsifier.
+
+    Raises
+    ------
+    InputError
+        When the file is structurally malformed (the CLI's exit code 2).
+    """
+    t0 = time.perf_counter()
+    if not isinstance(data.get("problem"), dict) or not isinstance(data.get("iterates"), list):
+        raise InputError("result file: 'problem' must be a mapping and 'iterates' a list")
+    pd = problem_data(data["problem"])
+    its = data["iterates"]
     rep = Report()
+    if not its:
+        rep.notes.append("the result holds no certified iterate: nothing is proven")
     chosen = range(len(its))
     if final_only and its:
         chosen = range(len(its) - 1, len(its))
-    for i in chosen:
-        checks = verify_iterate(pd, its[i], its[i - 1] if i > 0 else None, tier)
-        rep.checks += checks
-        rep.statements += statements(pd, its[i], checks)
+    try:
+        for i in chosen:
+            checks = verify_iterate(pd, its[i], its[i - 1] if i > 0 else None, tier)
+            names = {c.name for c in checks}
+            idx = int(its[i].get("index", i))
+            for need in required_certificates(pd, its[i]):
+                if need not in names:
+                    checks.append(CertCheck(idx, need.split("_")[0], need, "", "failed", 0.0,
+                                            f"certificate {need} is missing from the iterate"))
+            rep.checks += checks
+            rep.statements += statements(pd, its[i], checks, unsafe_texts(data))
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        raise InputError(f"result file: malformed iterate: {type(exc).__name__}: {exc}") from None
+    if falsify > 0 and its:
+        ces, summ = falsify_result(data, falsify, seed, final_only)
+        rep.counterexamples += ces
+        rep.falsification += summ
     rep.seconds = time.perf_counter() - t0
     return rep

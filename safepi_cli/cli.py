@@ -91,11 +91,41 @@ def solve(
         if res.failure is not None and res.failure.suggestion:
             con.print(f"condition {res.failure.condition}: {res.failure.suggestion}")
         con.print(f"wrote {outcome.path} ({outcome.wall:.1f} s, exact verification {outcome.verify_seconds:.2f} s)")
+        if not no_plots and res.iterates:
+            _simulate_and_plot(outcome.path, outcome.data, con, tolerate=True)
         if res.status != "certified":
             typer.echo(f"error: {prob.name}: {res.message}", err=True)
         return outcome.exit_code
 
     _run(body)
+
+
+def _simulate_and_plot(path: Path, data: dict[str, Any], con: Any, tolerate: bool = False,
+                       out_dir: Path | None = None) -> None:
+    """Simulate (unless the result already holds a simulation), store it in the result file, draw every PNG.
+
+    ``tolerate``: a simulation or plotting error is reported as a warning (the certificate stands).
+    """
+    from .plot import write_plots
+    from .result import write_json_atomic
+    from .simulate import bound_warnings, format_table, simulate_result
+
+    try:
+        if not data.get("simulation"):
+            data["simulation"] = simulate_result(data)
+            write_json_atomic(path, data)
+        sim = data["simulation"]
+        con.print(format_table(sim))
+        for msg in bound_warnings(sim):
+            con.print(f"[bold red]WARNING: {msg}[/bold red]")
+            typer.echo(f"WARNING: {msg}", err=True)
+        written = write_plots(data, out_dir if out_dir is not None else path.parent, sim)
+    except SafepiError as exc:
+        if not tolerate:
+            raise
+        typer.echo(f"warning: simulation/plots skipped: {exc}", err=True)
+        return
+    con.print("wrote " + ", ".join(str(p) for p in written))
 
 
 def _progress_table() -> Any:
@@ -165,6 +195,24 @@ def verify(
             con.print(f"[red]counterexample[/red]: {s}", soft_wrap=True)
         con.print(f"{'all claims hold' if rep.ok else 'SOME CLAIMS FAIL'} ({rep.seconds:.2f} s)")
         return 0 if rep.ok else 1
+
+    _run(body)
+
+
+@app.command()
+def plot(
+    result: Path = typer.Argument(..., help="result.json written by `safepi solve`"),  # noqa: B008
+    out: Path = typer.Option(None, "--out", help="directory for the PNGs (default: the result's directory)"),  # noqa: B008
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no tables"),
+) -> None:
+    """Draw the figures of a result (simulating it first, and storing that, when it holds no simulation)."""
+
+    def body() -> int:
+        from .result import read_result
+
+        data = read_result(result)
+        _simulate_and_plot(result, data, _console(quiet), out_dir=out)
+        return 0
 
     _run(body)
 

@@ -43,11 +43,13 @@ LABELS = {
     "optimal": "constrained optimum",
     "autonomous": "autonomous dynamics",
 }
+SHORT = {"initial": "u0", "cbf_qp": "CBF-QP", "safe": "safe", "optimal": "optimum", "autonomous": "autonomous"}
 DEFAULT_HORIZON = 20.0
 DEFAULT_STEPS = 400
 DEFAULT_ALPHA = 1.0
 DEFAULT_SAMPLES = 6
-BOUND_RTOL = 1e-6  # relative slack of the check J <= V(x0) (integration error)
+BOUND_RTOL = 1e-6
+UNSAFE_MARGIN = 1e-6  # the optimum keeps this margin from the (closed) unsafe sets at every node  # relative slack of the check J <= V(x0) (integration error)
 
 
 class SimulationError(SafepiError):
@@ -509,11 +511,11 @@ def _build_optimal(model: ResultModel, settings: SimSettings, substeps: int = 2)
     opti.subject_to(X[:, 0] == x0)
     opti.subject_to(X[:, 1:] == Xn)
     for S in model.unsafe:
-        # outside the set {p_k >= 0 for all k}: at least one p_k <= 0 at every node after the first
+        # outside the set {p_k >= 0 for all k}: at least one p_k < 0 at every node after the first
         pk = ca.vertcat(*[p.to_casadi(xs) for p in S])
         viol = ca.mmin(pk) if len(S) > 1 else pk
         g = ca.Function("unsafe", [xs], [viol]).map(N)
-        opti.subject_to(g(X[:, 1:]) <= 0)
+        opti.subject_to(g(X[:, 1:]) <= -UNSAFE_MARGIN)
     J = ca.sum2(C)
     opti.minimize(J)
     opti.solver("ipopt", {"print_time": False, "error_on_fail": False},
@@ -667,28 +669,31 @@ def simulate_result(data: dict[str, Any], optimum: bool = True) -> dict[str, Any
 
 def format_table(sim: dict[str, Any]) -> Any:
     """A :class:`rich.table.Table` of a simulation: one row per initial state and controller."""
+    from rich import box
     from rich.table import Table
 
     def num(v: Any, digits: int = 4) -> str:
         return "-" if v is None else f"{v:.{digits}g}"
 
     s = sim.get("settings", {})
-    t = Table(title=f"closed-loop simulation (horizon {s.get('horizon', '?')}, J = cost over the horizon)")
-    for col in ("x0", "controller", "outcome", "J", "J / J_opt", "V(x0)", "min h", "unsafe entered", "|x(T)|"):
-        t.add_column(col, justify="right" if col not in ("controller", "outcome") else "left")
+    t = Table(title=f"closed loop over the horizon T = {s.get('horizon', '?')}: cost J, bound V(x0) (safe policy)",
+              caption="u0 initial policy, CBF-QP filter on u0 with h0, safe final policy, optimum IPOPT (J*)",
+              box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
+    for col in ("x0", "ctrl", "outcome", "J", "J/J*", "V(x0)", "min h", "unsafe", "|x(T)|"):
+        t.add_column(col, justify="left" if col in ("ctrl", "outcome") else "right", no_wrap=True)
     for r in sim.get("runs", []):
-        x0 = "(" + ", ".join(f"{v:.3g}" for v in r["x0"]) + ")"
+        x0 = "(" + ",".join(f"{v:.3g}" for v in r["x0"]) + ")"
         V = num(r.get("V_x0"))
         if r.get("bound_applies") and r.get("bound_holds") is False:
             V = f"[bold red]{V} < J![/bold red]"
         elif r.get("bound_applies"):
             V = f"[green]{V}[/green]"
-        entered = ",".join(str(j + 1) for j in r.get("entered_sets", [])) or "no"
-        if entered != "no":
-            entered = f"[red]yes: {entered}[/red]"
+        entered = ",".join(str(j + 1) for j in r.get("entered_sets", [])) or "out"
+        if entered != "out":
+            entered = f"[red]IN {entered}[/red]"
         outcome = r["outcome"] if r["outcome"] == "ok" else f"[yellow]{r['outcome']}[/yellow]"
-        t.add_row(x0, LABELS.get(r["controller"], r["controller"]), outcome, num(r.get("J")),
-                  num(r.get("J_over_J_opt")), V, num(r.get("h_min"), 3), entered, num(r.get("final_distance"), 3))
+        t.add_row(x0, SHORT.get(r["controller"], r["controller"]), outcome, num(r.get("J")),
+                  num(r.get("J_over_J_opt")), V, num(r.get("h_min"), 3), entered, num(r.get("final_distance"), 2))
     return t
 
 

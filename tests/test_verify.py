@@ -1,0 +1,267 @@
+"""The exact verifier, the falsifier and the claim checker (issue 5)."""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from safepi_cli.cli import app
+from safepi_cli.falsify import check_unsafe, subject_from_parts
+from safepi_cli.poly import Poly, monomials_of_degree
+from safepi_cli.result import read_result
+from safepi_cli.spec import load_problem
+from safepi_cli.verify import problem_data, prove_gram, unsafe_texts, verify_result
+
+ROOT = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def example1(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    from safepi_cli.pipeline import solve
+
+    out = tmp_path_factory.mktemp("ex1")
+    outcome = solve(load_problem(ROOT / "problems" / "example1.yaml"), out)
+    assert outcome.result.status == "certified"
+    return outcome.path, read_result(outcome.path)
+
+
+def _cli(*args: str) -> tuple[int, str]:
+    res = runner.invoke(app, ["verify", *args])
+    return res.exit_code, res.output
+
+
+def _write(tmp_path: Path, data: dict, name: str = "result.json") -> Path:
+    p = tmp_path / name
+    p.write_text(json.dumps(data))
+    return p
+
+
+def _failed(path: Path) -> set[str]:
+    code, out = _cli(str(path), "--final", "--json")
+    rep = json.loads(out)
+    assert code == (0 if rep["ok"] else 1)
+    return {c["id"] for c in rep["checks"] if not c["ok"]}
+
+
+# ---------------------------------------------------------------- the genuine result
+
+
+def test_every_certificate_of_example1_is_exact(example1: tuple[Path, dict]) -> None:
+    _, data = example1
+    t0 = time.perf_counter()
+    rep = verify_result(data)
+    seconds = time.perf_counter() - t0
+    print(f"\nexact verification of example1 ({len(data['iterates'])} iterates, {len(rep.checks)} certificates): "
+          f"{seconds:.3f} s")
+    assert rep.ok
+    assert rep.checks and all(c.tier == "exact" for c in rep.checks)
+    final = [c for c in rep.checks if c.iterate == data["iterates"][-1]["index"]]
+    assert sorted(c.name for c in final if c.id == "C5") == ["C5_0", "C5_1", "C5_2"]
+    text = "\n".join(rep.statements)
+    assert "avoids unsafe set 1 ((x1 + 2)**2 + (x2 + 2)**2 <= 0.5) by margin eps_h = 0.001" in text
+    assert "J(x0) <= V(x0) for all x0 in the safe set" in text
+    assert "NOT proven" not in text
+    assert seconds < 10
+
+
+def test_falsifier_finds_nothing_on_a_valid_certificate(example1: tuple[Path, dict]) -> None:
+    path, _ = example1
+    code, out = _cli(str(path), "--final", "--falsify", "60", "--json")
+    rep = json.loads(out)
+    assert code == 0, rep["counterexamples"]
+    assert rep["counterexamples"] == []
+    # the certificate proves max h <= -eps_h = -0.001 on each disk; sampling + local search must agree
+    lines = [s for s in rep["falsification"] if "max h over" in s]
+    assert len(lines) == 3
+    for s in lines:
+        v = float(s.split("= ")[1].split(" at")[0])
+        assert -1.0 < v <= -0.001
+
+
+def test_falsifier_refines_a_small_local_violation(example1: tuple[Path, dict]) -> None:
+    """h = 4.5 + 1e-4 - |x|^2 is positive on unsafe disk 1 by at most 1e-4, only near (-1.5, -1.5).
+
+    (The distance from the origin to disk 1 is 2 sqrt(2) - sqrt(0.5) = sqrt(4.5); disks 2 and 3 are farther.)
+    Random samples of the disk essentially never land in that sliver: the local search must find it.
+    """
+    _, data = example1
+    pd = problem_data(data["problem"])
+    h = Poly.from_dict(pd.names, {(0, 0): 4.5 + 1e-4, (2, 0): -1.0, (0, 2): -1.0})
+    s = subject_from_parts(pd.names, pd.f, pd.g, pd.q, pd.R, None, h, None, 0.0, pd.unsafe, unsafe_texts(data),
+                           [(-1.0, 1.0)] * 2, 1.0, "tampered")
+    ces, summary = check_unsafe(s, 50, np.random.default_rng(1))
+    assert [c.set_index for c in ces] == [0]
+    assert ces[0].value == pytest.approx(1e-4, abs=1e-9)
+    assert ces[0].point == pytest.approx([-1.5, -1.5], abs=1e-4)
+    assert all(float(p.evaluate(np.array(ces[0].point))) >= 0 for p in pd.unsafe[0])
+
+
+# ---------------------------------------------------------------- tampering
+
+
+def _final(data: dict) -> dict:
+    return data["iterates"][-1]
+
+
+def test_raised_barrier_breaks_C5(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    _, data = example1
+    d = copy.deepcopy(data)
+    h = _final(d)["h"]
+    k = h["monomials"].index([0, 0])
+    h["coefficients"][k] += 10.0
+    failed = _failed(_write(tmp_path, d))
+    assert "C5" in failed
+    code, out = _cli(str(_write(tmp_path, d)), "--final")
+    assert code == 1 and "C5_0" in out and "SOME CLAIMS FAIL" in out
+
+
+def test_negated_value_breaks_C1(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    _, data = example1
+    d = copy.deepcopy(data)
+    V = _final(d)["V"]
+    V["coefficients"] = [-c for c in V["coefficients"]]
+    assert {"C1", "C2"} <= _failed(_write(tmp_path, d))
+
+
+def test_flipped_policy_breaks_C2_and_C4(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    _, data = example1
+    d = copy.deepcopy(data)
+    for p in _final(d)["policy"]:
+        p["coefficients"] = [-c for c in p["coefficients"]]
+    failed = _failed(_write(tmp_path, d))
+    assert "C2" in failed and "C4" in failed
+
+
+def test_changed_dynamics_breaks_the_certificates(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    _, data = example1
+    d = copy.deepcopy(data)
+    f2 = d["problem"]["f"][1]
+    k = f2["monomials"].index([2, 1])  # x1^2 x2 in x2' = -x1 + x2 + x1^2 x2
+    f2["coefficients"][k] = 1.5
+    failed = _failed(_write(tmp_path, d))
+    assert failed & {"C2", "C4"}
+    assert failed <= {"C2", "C4"}  # C1, C5, C6 do not involve the dynamics
+
+
+def test_gram_perturbation_that_projection_repairs_still_verifies(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    _, data = example1
+    d = copy.deepcopy(data)
+    c1 = next(c for c in _final(d)["certificates"] if c["id"] == "C1")
+    c1["sos"]["gram"][0][1] += 1e-12
+    c1["sos"]["gram"][1][0] += 1e-12
+    assert _failed(_write(tmp_path, d)) == set()
+
+
+def test_missing_certificate_is_a_failure(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    _, data = example1
+    d = copy.deepcopy(data)
+    _final(d)["certificates"] = [c for c in _final(d)["certificates"] if c["name"] != "C5_2"]
+    code, out = _cli(str(_write(tmp_path, d)), "--final", "--json")
+    rep = json.loads(out)
+    assert code == 1
+    assert any(c["name"] == "C5_2" and "missing" in c["detail"] for c in rep["checks"])
+    assert any("NOT proven: avoidance of unsafe set 3" in s for s in rep["statements"])
+
+
+# ---------------------------------------------------------------- Gram proofs by hand
+
+
+def _xy(terms: dict[tuple[int, int], int]) -> Poly:
+    return Poly.from_dict(("x", "y"), {k: Fraction(v) for k, v in terms.items()})
+
+
+def test_hand_made_exact_sos() -> None:
+    # (x - y)^2 + (xy - 1)^2 = 1 + x^2 + y^2 - 4xy + x^2 y^2 on the basis [1, x, y, xy]
+    p = _xy({(0, 0): 1, (2, 0): 1, (0, 2): 1, (1, 1): -4, (2, 2): 1})
+    basis = np.array([[0, 0], [1, 0], [0, 1], [1, 1]])
+    Q = [[1, 0, 0, -1], [0, 1, -1, 0], [0, -1, 1, 0], [-1, 0, 0, 1]]  # v1 v1' + v2 v2', v1 = (0,1,-1,0), v2 = (-1,0,0,1)
+    proof = prove_gram(p, basis, Q)
+    assert proof.tier == "exact"
+    assert proof.margin == 0.0  # rank 2: PSD, not PD
+    # another Gram matrix of the same p (xy from the x*y pairs only) that is not PSD: the verifier checks
+    # the Gram it is given, it does not search for a better one
+    other = [[1, 0, 0, 0], [0, 1, -2, 0], [0, -2, 1, 0], [0, 0, 0, 1]]
+    assert prove_gram(p, basis, other).tier == "failed"
+    # strictly PSD: p + 1/10 (1 + x^2 + y^2 + x^2y^2) with Q + I/10; a 1e-9 error in an entry is repaired
+    p2 = p + _xy({(0, 0): 1, (2, 0): 1, (0, 2): 1, (2, 2): 1}) * Fraction(1, 10)
+    Q2 = np.array(Q, dtype=float) + 0.1 * np.eye(4)
+    Q2[0, 3] += 1e-9
+    proof2 = prove_gram(p2, basis, Q2)
+    assert proof2.tier == "exact" and proof2.margin > 0.09
+    assert prove_gram(p + _xy({(1, 1): -1}), basis, Q).tier == "failed"  # -5xy: not SOS ((x-y)^2 term too weak)
+
+
+def test_motzkin_fails_with_any_gram() -> None:
+    p = _xy({(4, 2): 1, (2, 4): 1, (2, 2): -3, (0, 0): 1})
+    basis = monomials_of_degree(2, 0, 3)
+    k = basis.shape[0]
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(k, k))
+    # least squares (projection of 0), identity, random PSD, and the Newton-polytope basis [1, xy, x^2y, xy^2]
+    for Q in (np.zeros((k, k)), np.eye(k), A @ A.T):
+        for tier in ("exact", "rigorous"):
+            assert prove_gram(p, basis, Q, tier).tier == "failed"
+    nb = np.array([[0, 0], [1, 1], [2, 1], [1, 2]])
+    assert prove_gram(p, nb, np.eye(4)).tier == "failed"
+
+
+# ---------------------------------------------------------------- the paper's claim
+
+
+def test_paper_claim_is_refuted_inside_unsafe_set_1() -> None:
+    from safepi_cli.claim import check_claim
+
+    P = load_problem(ROOT / "problems" / "paper_claim.yaml")
+    out = check_claim(P, falsify_n=80)
+    assert not out.report.ok
+    h = out.claim.h
+    assert float(h.evaluate(np.array([-2.0, -2.0]))) == pytest.approx(0.4516, abs=1e-12)
+    failed = {c.name for c in out.report.checks if not c.ok}
+    assert {"C5_0", "C5_1"} <= failed  # the printed h is positive on unsafe disks 1 and 2
+    assert {c.name for c in out.report.checks if c.ok} >= {"C5_2", "C6"}  # disk 3 and the initial set are fine
+    c5 = [c for c in out.counterexamples if c.cert == "C5" and c.set_index == 0]
+    assert len(c5) == 1
+    x1, x2 = c5[0].point
+    assert (x1 + 2) ** 2 + (x2 + 2) ** 2 <= 0.5
+    assert c5[0].value == pytest.approx(0.610714, abs=1e-5)  # max of the printed h over disk 1
+    assert "unsafe set 1" in out.report.counterexamples[0]
+
+
+@pytest.mark.slow
+def test_paper_claim_cli_exit_code() -> None:
+    code, out = _cli(str(ROOT / "problems" / "paper_claim.yaml"), "--falsify", "40")
+    assert code == 1
+    assert "counterexample" in out and "unsafe set 1" in out and "SOME CLAIMS FAIL" in out
+
+
+# ---------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize("content", ["", "{not json", '{"schema": "other"}', '{"schema": "safepi.result/1"}',
+                                     '{"schema": "safepi.result/1", "problem": {}, "iterates": []}',
+                                     '{"schema": "safepi.result/1", "problem": 3, "iterates": 4}'])
+def test_invalid_result_file_exits_2(tmp_path: Path, content: str) -> None:
+    p = tmp_path / "bad.json"
+    p.write_text(content)
+    code, out = _cli(str(p))
+    assert code == 2
+    assert "error:" in out and "Traceback" not in out
+
+
+def test_missing_file_and_malformed_iterate_exit_2(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    code, out = _cli(str(tmp_path / "nope.json"))
+    assert code == 2 and "cannot read" in out
+    d = copy.deepcopy(example1[1])
+    del _final(d)["certificates"][0]["sos"]
+    code, out = _cli(str(_write(tmp_path, d)), "--final")
+    assert code == 2 and "error:" in out and "Traceback" not in out
+    code, out = _cli(str(ROOT / "problems" / "example1.yaml"))
+    assert code == 2 and "no 'claim:' section" in out

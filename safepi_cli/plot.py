@@ -175,7 +175,7 @@ def plot_safe_set(data: dict[str, Any], path: Path, sim: dict[str, Any] | None =
             levels = _value_levels(model, sim, Vv)
             if len(levels):
                 cs = ax.contour(XX, YY, Vv, levels=levels, colors=["0.45"], linewidths=0.7)
-                ax.clabel(cs, fmt="%.2g", fontsize=7)
+                ax.clabel(cs, fmt="%.2g", fontsize=8)
                 handles.append(Line2D([], [], color="0.45", lw=0.7, label="level sets of V (final)"))
         for ctrl in ("cbf_qp", "safe", "autonomous"):
             runs = _runs(sim, ctrl)
@@ -248,6 +248,10 @@ def _plot_interval(model: ResultModel, path: Path, sim: dict[str, Any] | None) -
         for y, (_label, mask, colour) in enumerate(rows):
             ax.broken_barh(_intervals(mask, xs), (y - 0.35, 0.7), color=colour, alpha=0.7)
         ax.set_yticks(range(len(rows)), [r[0] for r in rows])
+        if sim and sim.get("initial_states"):
+            x0 = np.array(sim["initial_states"], dtype=float).reshape(-1)
+            ax.plot(x0, np.zeros_like(x0), "o", color="black", mfc="white", ms=6, label="initial states", zorder=5)
+            ax.legend(loc="upper left", fontsize=8)
         ax.set_title(f"{model.name}: sets on the line {model.states[0]}")
         ax.grid(axis="x", alpha=0.3)
         for p, label, colour in ((model.V, "V (final)", "tab:blue"), (model.h, "h (final)", "tab:green"),
@@ -258,8 +262,15 @@ def _plot_interval(model: ResultModel, path: Path, sim: dict[str, Any] | None) -
         ax2.set_xlabel(model.states[0])
         ax2.legend()
         ax2.grid(alpha=0.3)
-        ax2.set_xlim(lo - 0.5 * span, hi + 0.5 * span)
-        vis = (xs >= lo - 0.5 * span) & (xs <= hi + 0.5 * span)
+        # view: the domain and every set found within two domain widths of it, plus a margin
+        shown = np.zeros_like(xs, dtype=bool)
+        for _label, mask, _colour in rows:
+            if _label.startswith("unsafe") or mask.sum() < 0.5 * len(xs):
+                shown |= mask
+        a, b = min(lo, xs[shown].min()) if shown.any() else lo, max(hi, xs[shown].max()) if shown.any() else hi
+        a, b = a - 0.08 * (b - a), b + 0.08 * (b - a)
+        ax2.set_xlim(a, b)
+        vis = (xs >= a) & (xs <= b)
         ys = [p.evaluate(pts[vis]) for p in (model.V, model.h, model.h0) if p is not None]
         if ys:
             allv = np.concatenate(ys)
@@ -398,20 +409,30 @@ def plot_cost(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = Non
         K = X0.shape[0]
         width = 0.8 / max(len(feedback), 1)
         vals = []
+        any_unsafe = False
         for a, c in enumerate(feedback):
             y = np.full(K, np.nan)
             for r in _runs(sim, c):
                 if r.get(key) is not None:
                     y[r["x0_index"]] = r[key]
             xpos = np.arange(K) - 0.4 + width * (a + 0.5)
-            ax.bar(xpos, np.nan_to_num(y, nan=0.0), width * 0.9, color=STYLE[c][0], label=LABELS[c],
-                   alpha=0.85, edgecolor="black", linewidth=0.5)
-            for xp, yv in zip(xpos, y, strict=True):
+            unsafe = np.zeros(K, dtype=bool)
+            for r in _runs(sim, c):
+                unsafe[r["x0_index"]] = bool(r.get("entered_unsafe"))
+            bars = ax.bar(xpos, np.nan_to_num(y, nan=0.0), width * 0.9, color=STYLE[c][0], label=LABELS[c],
+                          alpha=0.85, edgecolor="black", linewidth=0.5)
+            for bar, bad in zip(bars, unsafe, strict=True):
+                if bad:
+                    bar.set_hatch("///")
+                    bar.set_edgecolor("tab:red")
+                    any_unsafe = True
+            for xp, yv, bad in zip(xpos, y, unsafe, strict=True):
                 if np.isnan(yv):
                     ax.annotate("no J", (xp, 0), ha="center", va="bottom", rotation=90, fontsize=8, color="tab:red")
                 else:
-                    ax.annotate(f"{yv:.3g}", (xp, yv), ha="center", va="bottom", fontsize=8,
-                                xytext=(0, 2), textcoords="offset points")
+                    ax.annotate(f"{yv:.3g}" + ("\nunsafe" if bad else ""), (xp, yv), ha="center", va="bottom",
+                                fontsize=8, xytext=(0, 2), textcoords="offset points",
+                                color="tab:red" if bad else "black")
             vals.extend(y[np.isfinite(y)].tolist())
         if has_opt:
             ax.axhline(1.0, color="black", lw=1, ls="--", label="constrained optimum (= 1)")
@@ -421,13 +442,21 @@ def plot_cost(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = Non
         if vals and max(vals) / max(min(vals), 1e-12) > 30:
             ax.set_yscale("log")
         elif vals:
-            ax.set_ylim(0, max(vals) * 1.18)
+            ax.set_ylim(0, max(vals) * 1.25)
         ax.set_xticks(range(K), ["(" + ", ".join(f"{v:.2g}" for v in x0) + ")" for x0 in X0],
                       rotation=30 if K > 4 else 0)
         ax.set_xlabel("initial state (" + ", ".join(model.states) + ")")
         ax.set_title(f"{model.name}: cost of each controller relative to the optimum")
         ax.grid(axis="y", alpha=0.3)
-        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0, frameon=False)
+        if any_unsafe:
+            from matplotlib.patches import Patch
+
+            ax.legend(handles=[*ax.get_legend_handles_labels()[0],
+                               Patch(facecolor="white", edgecolor="tab:red", hatch="///",
+                                     label="entered an unsafe set (J not comparable)")],
+                      loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0, frameon=False)
+        else:
+            ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0, frameon=False)
         return _save(fig, path)
 
 

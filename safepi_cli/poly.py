@@ -50,7 +50,7 @@ def combine_terms(exps: np.ndarray, coefs: np.ndarray, nvars: int) -> tuple[np.n
     inv = inv.reshape(-1)
     if coefs.dtype == object:
         acc = [Fraction(0)] * uniq.shape[0]
-        for k, c in zip(inv.tolist(), coefs.tolist()):
+        for k, c in zip(inv.tolist(), coefs.tolist(), strict=True):
             acc[k] += c
         out = np.empty(uniq.shape[0], dtype=object)
         out[:] = acc
@@ -159,7 +159,7 @@ class Poly:
         return self.coefs[hit[0]]
 
     def as_dict(self) -> dict[tuple[int, ...], Number]:
-        return {tuple(int(v) for v in e): c for e, c in zip(self.exps, self.coefs)}
+        return {tuple(int(v) for v in e): c for e, c in zip(self.exps, self.coefs, strict=True)}
 
     def is_zero(self) -> bool:
         return self.nterms == 0
@@ -278,7 +278,7 @@ class Poly:
             self.names == other.names
             and self.exps.shape == other.exps.shape
             and bool(np.all(self.exps == other.exps))
-            and all(a == b for a, b in zip(self.coefs.tolist(), other.coefs.tolist()))
+            and all(a == b for a, b in zip(self.coefs.tolist(), other.coefs.tolist(), strict=True))
         )
 
     __hash__ = None  # type: ignore[assignment]
@@ -296,7 +296,7 @@ class Poly:
         exps[:, j] -= 1
         if self.is_exact:
             coefs = np.empty(int(mask.sum()), dtype=object)
-            coefs[:] = [c * int(p) for c, p in zip(self.coefs[mask].tolist(), powers.tolist())]
+            coefs[:] = [c * int(p) for c, p in zip(self.coefs[mask].tolist(), powers.tolist(), strict=True)]
         else:
             coefs = self.coefs[mask] * powers
         return Poly(self.names, exps, coefs)
@@ -319,7 +319,7 @@ class Poly:
         pts = pts.reshape(-1, self.nvars)
         if self.is_exact or pts.dtype == object:
             vals = [
-                sum((c * _monomial_value(row, e) for c, e in zip(self.coefs.tolist(), self.exps)), Fraction(0))
+                sum((c * _monomial_value(row, e) for c, e in zip(self.coefs.tolist(), self.exps, strict=True)), Fraction(0))
                 for row in pts.tolist()
             ]
             out = np.empty(len(vals), dtype=object)
@@ -337,7 +337,7 @@ class Poly:
         result = Poly.zero(names, exact)
         cache: dict[tuple[int, int], Poly] = {}
         one = Poly.constant(names, Fraction(1) if exact else 1.0)
-        for c, e in zip(self.coefs.tolist(), self.exps.tolist()):
+        for c, e in zip(self.coefs.tolist(), self.exps.tolist(), strict=True):
             term = one * c
             for j, k in enumerate(e):
                 if k:
@@ -350,7 +350,7 @@ class Poly:
     def to_casadi(self, symbols: Any) -> Any:
         """A CasADi expression of this polynomial in the given symbols (SX/MX vector or list)."""
         expr = 0
-        for c, e in zip(self.coefs.tolist(), self.exps.tolist()):
+        for c, e in zip(self.coefs.tolist(), self.exps.tolist(), strict=True):
             term = float(c)
             for j, k in enumerate(e):
                 if k:
@@ -366,7 +366,7 @@ class Poly:
         if self.nterms == 0:
             return "0"
         parts: list[str] = []
-        for c, e in zip(self.coefs.tolist(), self.exps.tolist()):
+        for c, e in zip(self.coefs.tolist(), self.exps.tolist(), strict=True):
             mono = "*".join(
                 (self.names[j] if k == 1 else f"{self.names[j]}**{k}") for j, k in enumerate(e) if k
             )
@@ -384,7 +384,7 @@ class Poly:
 
 def _monomial_value(point: Sequence[Any], exp: Iterable[int]) -> Any:
     v: Any = 1
-    for x, k in zip(point, exp):
+    for x, k in zip(point, exp, strict=False):
         if k:
             v = v * x**int(k)
     return v
@@ -412,7 +412,7 @@ def moment_vector(exps: np.ndarray, box: Sequence[Sequence[Number]], exact: bool
         vals = []
         for e in exps.tolist():
             w = Fraction(1)
-            for (a, b), k in zip(box, e):
+            for (a, b), k in zip(box, e, strict=False):
                 fa, fb = _as_fraction(a), _as_fraction(b)
                 w *= (fb ** (k + 1) - fa ** (k + 1)) / (k + 1)
             vals.append(w)
@@ -429,7 +429,7 @@ def poly_matrix_apply(rows: Sequence[Sequence[Poly]], vec: Sequence[Poly]) -> li
     out = []
     for row in rows:
         acc = Poly.zero(vec[0].names, any(p.is_exact for p in vec))
-        for a, b in zip(row, vec):
+        for a, b in zip(row, vec, strict=False):
             if a.nterms and b.nterms:
                 acc = acc + a * b
         out.append(acc)

@@ -186,6 +186,25 @@ def _in_hull(points: np.ndarray, target: np.ndarray) -> bool:
     return bool(res.status == 0)
 
 
+def _midpoint_test(support: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """``targets[i]`` is a support point or the midpoint of two (then it is in the hull: no LP needed).
+
+    Rows are encoded as integers in base ``B > 2 * max exponent`` so that the code of a sum of
+    two rows is the sum of their codes; all pairwise sums are compared at once.
+    """
+    out = np.zeros(targets.shape[0], dtype=bool)
+    k, n = support.shape
+    if targets.shape[0] == 0 or k == 0 or k > 3000:
+        return out
+    base = 2 * int(max(support.max(), targets.max())) + 1
+    if n * math.log2(base) > 60:
+        return out
+    weights = base ** np.arange(n, dtype=np.int64)
+    codes = support @ weights
+    pair_codes = np.unique((codes[:, None] + codes[None, :]).reshape(-1))
+    return np.isin(2 * (targets @ weights), pair_codes)
+
+
 def newton_basis(support: np.ndarray, nvars: int) -> np.ndarray:
     """Gram basis for a polynomial with the given (possible) support.
 
@@ -202,17 +221,21 @@ def newton_basis(support: np.ndarray, nvars: int) -> np.ndarray:
     lo, hi = support.min(axis=0), support.max(axis=0)
     cand = cand[np.all((2 * cand >= lo) & (2 * cand <= hi), axis=1)]
     supp_set = {tuple(r) for r in support.tolist()}
+    mid = _midpoint_test(support, 2 * cand)
+    # cheap rejection: w = indicator of the coordinates of 2m; w.2m > max_s w.s separates 2m from N(p)
+    ind = (cand > 0).astype(np.int64)
+    out = (2 * cand * ind).sum(axis=1) > (support @ ind.T).max(axis=0) if cand.shape[0] else np.zeros(0, bool)
     keep = []
-    for row in cand:
+    for row, easy, sep in zip(cand, mid, out, strict=True):
         dbl = tuple((2 * row).tolist())
-        keep.append(dbl in supp_set or _in_hull(support, 2 * row))
+        keep.append(bool(easy) or (not sep and (dbl in supp_set or _in_hull(support, 2 * row))))
     basis = cand[np.array(keep, dtype=bool)] if cand.shape[0] else cand
     while basis.shape[0]:
         rows = [tuple(r) for r in basis.tolist()]
         sums: dict[tuple[int, ...], int] = {}
         for i in range(len(rows)):
             for j in range(i + 1, len(rows)):
-                s = tuple(a + b for a, b in zip(rows[i], rows[j]))
+                s = tuple(a + b for a, b in zip(rows[i], rows[j], strict=True))
                 sums[s] = sums.get(s, 0) + 1
         drop = [
             i for i, r in enumerate(rows) if tuple(2 * v for v in r) not in supp_set and tuple(2 * v for v in r) not in sums

@@ -215,3 +215,26 @@ def test_scs_solver_and_unknown_status(monkeypatch: pytest.MonkeyPatch) -> None:
     prog = SOSProgram(XY)
     prog.add_sos(parse_poly("x**2", XY), "p")
     assert prog.solve().status == "numerical_error"
+
+
+def test_newton_basis_matches_lp_reference() -> None:
+    # the vectorized shortcuts (midpoint and separating-direction tests) agree with one LP per candidate
+    from safepi_cli.poly import monomials_of_degree
+    from safepi_cli.sos import _in_hull
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 4):
+        allm = monomials_of_degree(n, 1, 6)
+        for _ in range(4):
+            supp = allm[rng.choice(allm.shape[0], size=8, replace=False)]
+            degs = supp.sum(axis=1)
+            cand = monomials_of_degree(n, -(-int(degs.min()) // 2), int(degs.max()) // 2)
+            ref = [bool(_in_hull(supp, 2 * c)) for c in cand]
+            got = {tuple(r) for r in newton_basis(supp, n).tolist()}
+            # every kept monomial passes the LP (the diagonal rule may drop more)
+            assert all(ref[i] for i, c in enumerate(cand.tolist()) if tuple(c) in got)
+            # and every LP-accepted monomial whose double is in the support is kept
+            sset = {tuple(r) for r in supp.tolist()}
+            for i, c in enumerate(cand.tolist()):
+                if ref[i] and tuple(2 * v for v in c) in sset:
+                    assert tuple(c) in got

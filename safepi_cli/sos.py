@@ -190,19 +190,22 @@ def _midpoint_test(support: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """``targets[i]`` is a support point or the midpoint of two (then it is in the hull: no LP needed).
 
     Rows are encoded as integers in base ``B > 2 * max exponent`` so that the code of a sum of
-    two rows is the sum of their codes; all pairwise sums are compared at once.
+    two rows is the sum of their codes; ``2 t - s`` is looked up for all targets ``t`` and
+    support points ``s`` at once.
     """
     out = np.zeros(targets.shape[0], dtype=bool)
     k, n = support.shape
-    if targets.shape[0] == 0 or k == 0 or k > 3000:
+    if targets.shape[0] == 0 or k == 0 or targets.shape[0] * k > 20_000_000:
         return out
     base = 2 * int(max(support.max(), targets.max())) + 1
     if n * math.log2(base) > 60:
         return out
     weights = base ** np.arange(n, dtype=np.int64)
-    codes = support @ weights
-    pair_codes = np.unique((codes[:, None] + codes[None, :]).reshape(-1))
-    return np.isin(2 * (targets @ weights), pair_codes)
+    codes = np.sort(support @ weights)
+    other = 2 * (targets @ weights)[:, None] - codes[None, :]  # the partner each s would need
+    pos = np.clip(np.searchsorted(codes, other), 0, k - 1)
+    # a partner code is only meaningful when it is non-negative (no borrow across digits)
+    return ((codes[pos] == other) & (other >= 0)).any(axis=1)
 
 
 def newton_basis(support: np.ndarray, nvars: int) -> np.ndarray:

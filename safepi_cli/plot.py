@@ -156,16 +156,19 @@ def plot_safe_set(data: dict[str, Any], path: Path, sim: dict[str, Any] | None =
             if h0.min() < 0 < h0.max():
                 ax.contour(XX, YY, h0, levels=[0], colors=["tab:purple"], linewidths=1.8, linestyles="--")
             handles.append(Line2D([], [], color="tab:purple", ls="--", lw=1.8, label="safe set h0 >= 0, initial policy"))
+        visible = 0
         for k, S in enumerate(model.unsafe):
             uv = _unsafe_value(S, pts).reshape(XX.shape)
             if (uv >= 0).any():
+                visible += 1
                 ax.contourf(XX, YY, uv, levels=[0, np.inf], colors=["tab:red"], alpha=0.55)
                 ax.contour(XX, YY, uv, levels=[0], colors=["darkred"], linewidths=1.0)
                 (r, c) = np.unravel_index(np.argmax(uv), uv.shape)
                 ax.annotate(f"X_u{k + 1}", (XX[r, c], YY[r, c]), ha="center", va="center", fontsize=9,
                             color="white", weight="bold")
         if model.unsafe:
-            handles.append(Patch(facecolor="tab:red", alpha=0.55, edgecolor="darkred", label="unsafe sets"))
+            label = "unsafe sets" if visible else "unsafe sets (none in this view)"
+            handles.append(Patch(facecolor="tab:red", alpha=0.55, edgecolor="darkred", label=label))
         dom = model.domain[[i, j]]
         ax.add_patch(Rectangle((dom[0, 0], dom[1, 0]), dom[0, 1] - dom[0, 0], dom[1, 1] - dom[1, 0], fill=False,
                                ec="black", lw=1.3, ls="-."))

@@ -270,6 +270,7 @@ class GramRecord:
     gram: np.ndarray
     residual: float = 0.0
     min_eig: float = 0.0
+    margin: float = 0.0
 
     @property
     def size(self) -> int:
@@ -479,12 +480,12 @@ class SOSProgram:
             k = c.basis.shape[0]
             Q = res.values[c.block].reshape(k, k, order="F")
             Q = 0.5 * (Q + Q.T) + c.margin * np.eye(k)
-            res.grams[c.name] = _gram_record(c.name, c.basis, Q, res.value(c.poly))
+            res.grams[c.name] = _gram_record(c.name, c.basis, Q, res.value(c.poly), c.margin)
         for mname, (blk, basis, margin) in self._multipliers.items():
             k = basis.shape[0]
             Q = res.values[blk].reshape(k, k, order="F")
             Q = 0.5 * (Q + Q.T) + margin * np.eye(k)
-            res.grams[mname] = _gram_record(mname, basis, Q, None)
+            res.grams[mname] = _gram_record(mname, basis, Q, None, margin)
         return res
 
 
@@ -492,12 +493,12 @@ def _max_abs(x: np.ndarray) -> float:
     return float(np.max(np.abs(x))) if x.size else 0.0
 
 
-def _gram_record(name: str, basis: np.ndarray, Q: np.ndarray, p: Poly | None) -> GramRecord:
+def _gram_record(name: str, basis: np.ndarray, Q: np.ndarray, p: Poly | None, margin: float = 0.0) -> GramRecord:
     min_eig = float(np.linalg.eigvalsh(Q).min()) if Q.size else 0.0
     resid = 0.0
     if p is not None:
         resid = _max_abs((gram_poly(basis, Q, p.names) - p).coefs)
-    return GramRecord(name, basis, Q, resid, min_eig)
+    return GramRecord(name, basis, Q, resid, min_eig, margin)
 
 
 def gram_poly(basis: np.ndarray, Q: np.ndarray, names: tuple[str, ...]) -> Poly:

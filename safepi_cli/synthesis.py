@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -20,7 +21,7 @@ import numpy as np
 from .certificate import CertRecord
 from .errors import InfeasibleError
 from .poly import Poly, lie_derivative, moment_vector, monomials_of_degree
-from .sos import AffinePoly, GramRecord, SOSProgram, SOSResult
+from .sos import AffinePoly, SOSProgram, SOSResult
 from .spec import Problem
 
 Progress = Callable[[dict[str, Any]], None]
@@ -93,7 +94,7 @@ def _half_basis(n: int, deg: int, vanish: bool = False) -> np.ndarray:
     return _mons(n, 1 if vanish and deg >= 2 else 0, deg // 2)
 
 
-def _clean(p: Poly, tol: float = 1e-10) -> Poly:
+def _clean(p: Poly, tol: float = 1e-13) -> Poly:
     """Drop coefficients that are float noise relative to the largest one."""
     return p.prune(tol, relative=True)
 
@@ -125,10 +126,12 @@ class _Builder:
         self.box = problem.domain
         self.mult_deg = problem.degrees.multiplier
         self.settings = _solver_settings(self.o.solver)
+        self.margin_scale = 1.0
 
     # ------------------------------------------------------------ pieces
     def margin(self, p: AffinePoly) -> float:
-        return self.o.gram_margin * max(_scale(p), 1.0)
+        """Strictness of a Gram block, relative to the fixed part of its polynomial."""
+        return self.margin_scale * self.o.gram_margin * max(_scale(p), 1.0)
 
     def mdeg(self, rest_degree: int, h_degree: int) -> int:
         d = _even_floor(rest_degree - h_degree)
@@ -152,7 +155,7 @@ class _Builder:
 
     def sos_mult(self, prog: SOSProgram, deg: int, name: str, vanish: bool = False) -> AffinePoly:
         """An SOS multiplier; ``vanish``: it multiplies h in a condition that is zero at the origin."""
-        return prog.new_sos(_half_basis(self.n, deg, vanish), name, margin=self.o.gram_margin)
+        return prog.new_sos(_half_basis(self.n, deg, vanish), name, margin=self.margin_scale * self.o.gram_margin)
 
     def closed_loop(self, u: list[Poly] | None) -> list[Poly]:
         return self.P.closed_loop(u) if u else list(self.P.f)
@@ -231,6 +234,39 @@ def _solver_settings(solver: str) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------- the steps
+
+MARGIN_SCALES = (1.0, 30.0, 900.0)
+
+
+def _sound(res: SOSResult) -> bool:
+    """Float proxy of exact verifiability: each strict Gram block keeps its margin after projection."""
+    for g in res.grams.values():
+        if g.size == 0 or g.margin <= 0:
+            continue
+        if g.min_eig <= 0.25 * g.margin or g.min_eig <= 4 * g.size * g.residual:
+            return False
+    return True
+
+
+def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
+    """Re-solve a step with larger Gram margins when its solution would not survive exact verification."""
+
+    @functools.wraps(step)
+    def wrapper(self: Synthesis, *args: Any, **kwargs: Any) -> _Step:
+        first: _Step | None = None
+        for scale in MARGIN_SCALES:
+            self.B.margin_scale = scale
+            try:
+                st = step(self, *args, **kwargs)
+            finally:
+                self.B.margin_scale = 1.0
+            if not st.ok or st.result is None or _sound(st.result):
+                return st if st.ok or first is None else first
+            first = first or st
+        return first if first is not None else st
+
+    return wrapper
+
 
 
 def quadratic_part(h: Poly) -> tuple[np.ndarray, np.ndarray, float]:
@@ -323,6 +359,7 @@ class Synthesis:
         return Poly.constant(self.names, 1.0)
 
     # ------------------------------------------------------------ barrier: Z step (fix h)
+    @robust
     def z_step(self, h: Poly, F: list[Poly], g_free: bool = False, up: list[Poly] | None = None) -> _Step:
         """Fix h; find Z (and, for improvement step 2.1, u_safe minimizing int ||u_safe||_R^2) s.t. C4."""
         P, B = self.P, self.B
@@ -369,6 +406,7 @@ class Synthesis:
         return [Poly(self.names, np.array([[d] + [0] * (self.n - 1)]), np.ones(1))]
 
     # ------------------------------------------------------------ barrier: h step (fix Z, u)
+    @robust
     def h_step(self, F: list[Poly], Z: Poly, h_prev: Poly | None, u_desc: str) -> _Step:
         """Fix u and Z; find h with h(0) = 1 enlarging {h >= 0} subject to C4, C5, C6."""
         B = self.B
@@ -422,6 +460,7 @@ class Synthesis:
         return self.B.record("C4", "C4", f"{{h >= 0}} is forward invariant under {u_desc}", step.result, "C4", {},
                              {"Z": step.values["Z"]})
 
+    @robust
     def fixed_barrier_records(self, h: Poly) -> _Step:
         """C5/C6 for a fixed h (used when the last accepted pair came from a Z step)."""
         prog = SOSProgram(self.names)
@@ -532,6 +571,7 @@ class Synthesis:
         return out, notes
 
     # ------------------------------------------------------------ evaluation
+    @robust
     def evaluate(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool, use_c3: bool = True) -> _Step:
         """E(u, h): min int_Omega V (+ K_delta delta^2) s.t. C1, C2 (on {h >= 0}), C3."""
         P, B, o = self.P, self.B, self.o
@@ -539,8 +579,8 @@ class Synthesis:
         prog = SOSProgram(self.names)
         V = prog.new_poly(_mons(self.n, 2, self.deg.value), "V")
         e1 = V - _sq_norm(self.names) * o.eps_V
-        prog.add_sos(e1, "C1", B.margin(AffinePoly.from_poly(_sq_norm(self.names))))
         rest = AffinePoly.from_poly(-P.q - B.uRu(u))
+        prog.add_sos(e1, "C1", B.margin(rest))
         e2 = -V.lie(F) + rest
         delta = None
         if allow_delta:
@@ -704,14 +744,16 @@ class Synthesis:
                 bcands, bn = self.barrier(F0, "u0")
         except InfeasibleError as exc:
             return SynthesisResult(iterates, "failed", str(exc), notes, source, exc)
+        # the largest certified safe set on which the evaluation holds with delta = 0
         ev = None
-        for h, Z, brecs in reversed(bcands):
-            ev = self.evaluate(u0, h, None, allow_delta=False)
+        for cand in reversed(bcands):
+            ev = self.evaluate(u0, cand[0], None, allow_delta=False)
             if ev.ok:
                 break
         if ev is None or not ev.ok:
-            h, Z, brecs = bcands[0]
-            ev = self.evaluate_with_fallback(u0, h, None)
+            cand = bcands[0]
+            ev = self.evaluate_with_fallback(u0, cand[0], None)
+        h, Z, brecs = cand
         if not ev.ok:
             exc = InfeasibleError(
                 f"C2 (performance) infeasible for the initial policy even with delta > 0 ({ev.status})",

@@ -217,6 +217,31 @@ def plot(
     _run(body)
 
 
+@app.command()
+def batch(
+    directory: Path = typer.Argument(..., help="directory of problem YAML files (files with claim: are skipped)"),
+    jobs: int = typer.Option(2, "--jobs", "-j", help="worker processes"),
+    out: Path = typer.Option(Path("results/batch"), "--out", help="output directory (summary.md, summary.json)"),
+    check: bool = typer.Option(False, "--check", help="exit 1 when a problem misses its expect: section"),
+    profile: str = typer.Option("full", "--profile", help="quick (capped iterations, for CI) | full"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress lines"),
+) -> None:
+    """Solve + verify (+ simulate) every problem of a directory in parallel; write summary.md and summary.json."""
+
+    def body() -> int:
+        from .batch import run_batch
+
+        con = _console(quiet)
+        res = run_batch(directory, out, jobs=jobs, profile=profile, progress=lambda s: con.print(s, soft_wrap=True,
+                                                                                                 markup=False))
+        con.print(f"wrote {res.out / 'summary.md'} and {res.out / 'summary.json'} ({res.wall:.1f} s)")
+        for s in res.failed_checks:
+            typer.echo(f"missed: {s}", err=True)
+        return 1 if check and not res.ok else 0
+
+    _run(body)
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 

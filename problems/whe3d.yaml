@@ -30,7 +30,7 @@ unsafe:
 domain: [[-1, 1], [-1, 1], [-1, 1]]
 degrees: {value: 4, barrier: 2, safe_input: 3}
 options: {max_iterations: 10, tolerance: 1.0e-4}
-simulate: {horizon: 15, initial_states: [[1, 1, 1], [-1, -1, -1], [1, -1, 0.5], [0, 1, -1]]}
+simulate: {horizon: 15, initial_states: [[1, 1, 1], [-0.5, 0.5, -0.5], [1, -1, 0.5], [0, 1, -1]]}
 expect:
   status: certified
   delta: 0

@@ -43,6 +43,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .errors import InputError, SafepiError
 
 PROFILES = ("quick", "full")
@@ -225,7 +227,7 @@ def run_one(path: str, out: str, profile: str = "full") -> dict[str, Any]:
             try:
                 sres = sim(data)
                 row["simulation"] = "ok"
-                row.update(_sim_summary(sres))
+                row.update(_sim_summary(sres, data))
             except SafepiError as exc:
                 row["simulation"] = f"failed: {exc}"
             except Exception as exc:  # noqa: BLE001 - another engineer's module: report, do not crash the batch
@@ -264,8 +266,12 @@ def _median(vals: list[float]) -> float | None:
     return vals[k // 2] if k % 2 else 0.5 * (vals[k // 2 - 1] + vals[k // 2])
 
 
-def _sim_summary(sres: Any) -> dict[str, Any]:
-    """Median J/J_opt per controller, bound violations and unsafe entries from ``simulate_result``'s dict."""
+def _sim_summary(sres: Any, data: dict[str, Any]) -> dict[str, Any]:
+    """Median J/J_opt per controller, bound violations and unsafe entries from ``simulate_result``'s dict.
+
+    Unsafe entries count only for runs of the certified policy that start in the safe set {h >= 0}: from
+    outside it nothing is claimed (those runs are counted separately).
+    """
     out: dict[str, Any] = {"J_ratio_median": None, "J_ratio_by_controller": {}, "bound_violations": None,
                            "safe_entered_unsafe": None}
     if not isinstance(sres, dict):
@@ -281,7 +287,23 @@ def _sim_summary(sres: Any) -> dict[str, Any]:
     out["J_ratio_median"] = out["J_ratio_by_controller"].get(cert)
     bv = sres.get("bound_violations")
     out["bound_violations"] = len(bv) if isinstance(bv, list) else None
-    out["safe_entered_unsafe"] = sum(1 for r in runs if r.get("controller") == cert and r.get("entered_unsafe"))
+    h = None
+    fin = data.get("final") or {}
+    if fin.get("barrier") is not None:
+        from .result import poly_from_json
+
+        h = poly_from_json(fin["barrier"], tuple(data["problem"]["states"]), "final.barrier")
+    inside = outside = 0
+    for r in runs:
+        if r.get("controller") != cert or not r.get("entered_unsafe"):
+            continue
+        x0 = r.get("x0")
+        if h is not None and x0 is not None and float(h.evaluate(np.asarray([x0], dtype=float))[0]) < 0:
+            outside += 1
+        else:
+            inside += 1
+    out["safe_entered_unsafe"] = inside
+    out["outside_entered_unsafe"] = outside
     out["sim_ok"] = sres.get("ok")
     return out
 
@@ -309,6 +331,9 @@ def check_row(row: dict[str, Any], profile: str) -> tuple[list[str], list[str]]:
         miss.append(f"simulation: {row['bound_violations']} run(s) from the safe set exceed the certified bound V(x0)")
     if row.get("safe_entered_unsafe"):
         miss.append(f"simulation: the certified policy entered an unsafe set in {row['safe_entered_unsafe']} run(s)")
+    if row.get("outside_entered_unsafe"):
+        remarks.append(f"simulation: {row['outside_entered_unsafe']} run(s) of the certified policy from initial states "
+                       "OUTSIDE the safe set entered an unsafe set (nothing is claimed there)")
     if "delta" in exp:
         d = row.get("delta")
         if d is None or d > float(exp["delta"]):

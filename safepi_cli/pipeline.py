@@ -6,6 +6,7 @@ rewritten atomically after each certified iterate, so a run that fails late keep
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,8 +14,9 @@ from typing import Any
 
 from .errors import VerificationFailure
 from .result import iterate_to_json, result_to_json, write_json_atomic
+from .scaling import Scaling
 from .spec import Problem
-from .synthesis import Iterate, Progress, Synthesis, SynthesisResult
+from .synthesis import Iterate, Progress, Synthesis, SynthesisResult, safe_set_size
 from .verify import ProblemData, problem_data, verify_iterate
 
 
@@ -35,15 +37,25 @@ class SolveOutcome:
 
 
 class _Keeper:
-    """Verifies each iterate exactly, keeps it, and rewrites the result file."""
+    """Maps each iterate back to the problem's coordinates, verifies it exactly, keeps it, rewrites the file."""
 
-    def __init__(self, problem: Problem, pd: ProblemData, path: Path) -> None:
-        self.problem, self.pd, self.path = problem, pd, path
+    def __init__(self, problem: Problem, pd: ProblemData, path: Path, scaling: Scaling,
+                 progress: Progress | None) -> None:
+        self.problem, self.pd, self.path, self.scaling = problem, pd, path, scaling
+        self.progress = progress
         self.iterates: list[Iterate] = []
         self.encoded: list[dict[str, Any]] = []
         self.verify_seconds = 0.0
 
-    def __call__(self, it: Iterate) -> None:
+    def __call__(self, it_z: Iterate) -> None:
+        it = self.scaling.iterate_to_x(it_z)
+        if it.V is not None:
+            it.int_V = float(it.V.integral_box(self.problem.domain))
+        it.safe_area = safe_set_size(it.h, self.problem)
+        if it.u_safe is not None and not self.scaling.identity:
+            R, us = self.problem.R, it.u_safe
+            it.intervention = float(sum(R[a, b] * (us[a] * us[b]).integral_box(self.problem.domain)
+                                        for a in range(len(us)) for b in range(len(us)) if R[a, b] != 0))
         t = time.perf_counter()
         prev = self.encoded[-1] if self.encoded else None
         js = iterate_to_json(it)
@@ -65,6 +77,11 @@ class _Keeper:
         self.iterates.append(it)
         self.encoded.append(js)
         self.write(SynthesisResult(self.iterates, "running", "in progress"))
+        if self.progress is not None:
+            self.progress({
+                "iteration": it.index, "int_V": it.int_V, "delta": it.delta, "intervention": it.intervention,
+                "safe_area": it.safe_area, "time": sum(it.times.values()),
+            })
 
     def write(self, res: SynthesisResult) -> dict[str, Any]:
         data = result_to_json(self.problem, res, self.encoded)
@@ -76,13 +93,16 @@ def solve(problem: Problem, out_dir: str | Path, progress: Progress | None = Non
     """Run the synthesis, verifying and writing each iterate as it is certified."""
     t0 = time.perf_counter()
     path = Path(out_dir) / problem.name / "result.json"
-    keeper = _Keeper(problem, problem_data_of(problem), path)
+    scaling = Scaling.for_problem(problem)
+    keeper = _Keeper(problem, problem_data_of(problem), path, scaling, progress)
+    solved = problem if scaling.identity else scaling.problem_to_z(problem)
     try:
-        res = Synthesis(problem, progress).run(on_iterate=keeper)
+        res = Synthesis(solved).run(on_iterate=keeper)
     except VerificationFailure as exc:
-        res = SynthesisResult(list(keeper.iterates), "failed", str(exc))
-    if res.status != "failed" and len(res.iterates) != len(keeper.iterates):
-        res = SynthesisResult(list(keeper.iterates), "failed", "internal: iterates were lost")
+        res = SynthesisResult([], "failed", str(exc))
+    res = dataclasses.replace(res, iterates=list(keeper.iterates))
+    if not scaling.identity:
+        res.notes.append(f"solved in scaled states z = x / d with d = {list(scaling.d)} (powers of two: exact)")
     data = keeper.write(res)
     return SolveOutcome(problem, res, path, data, keeper.verify_seconds, time.perf_counter() - t0)
 

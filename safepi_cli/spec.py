@@ -51,12 +51,13 @@ class Options:
     barrier_rounds: int = 6
     solver: str = "clarabel"
     seed: int = 0
+    scale_states: bool = True  # solve in z = D^-1 x, D powers of two from the domain (exact)
 
 
 OPTION_TYPES: dict[str, type | tuple[type, ...]] = {
     "K_delta": (int, float), "max_iterations": int, "tolerance": (int, float), "localize": bool,
     "monotone": str, "eps_V": (int, float), "eps_h": (int, float), "gram_margin": (int, float),
-    "alternation_rounds": int, "barrier_rounds": int, "solver": str, "seed": int,
+    "alternation_rounds": int, "barrier_rounds": int, "solver": str, "seed": int, "scale_states": bool,
 }
 
 
@@ -101,6 +102,7 @@ class Problem:
     path: str = ""
     sha256: str = ""
     raw: dict[str, Any] = field(default_factory=dict)
+    c1_weights: tuple[float, ...] | None = None  # C1 is V - eps_V sum_i w_i x_i^2 (set by scaling)
 
     @property
     def n(self) -> int:

@@ -80,9 +80,10 @@ def _mons(n: int, lo: int, hi: int) -> np.ndarray:
     return monomials_of_degree(n, lo, hi)
 
 
-def _sq_norm(names: tuple[str, ...]) -> Poly:
+def _sq_norm(names: tuple[str, ...], weights: tuple[float, ...] | None = None) -> Poly:
+    """``sum_i w_i x_i^2`` (w = 1 by default)."""
     exps = 2 * np.eye(len(names), dtype=np.int64)
-    return Poly(names, exps, np.ones(len(names)))
+    return Poly(names, exps, np.ones(len(names)) if weights is None else np.array(weights, dtype=float))
 
 
 def _even_floor(d: int) -> int:
@@ -141,7 +142,7 @@ class _Builder:
         res = prog.solve(self.o.solver, self.settings)
         if res.status in ("numerical_error", "solver_crash") and self.o.solver != "scs":
             # retry once with SCS, and never accept a result the verifier rejects (checked by the caller)
-            res2 = prog.solve("scs", {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000})
+            res2 = prog.solve("scs", {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 20000})
             if res2.ok:
                 res2.message = f"clarabel: {res.status}; solved by scs"
                 return res2
@@ -251,16 +252,23 @@ def _sound(res: SOSResult) -> bool:
 def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
     """Re-solve a step with larger Gram margins when its solution would not survive exact verification."""
 
+    def attempt(self: Synthesis, scale: float, args: Any, kwargs: Any) -> _Step:
+        self.B.margin_scale = scale
+        try:
+            return step(self, *args, **kwargs)
+        finally:
+            self.B.margin_scale = 1.0
+
     @functools.wraps(step)
     def wrapper(self: Synthesis, *args: Any, **kwargs: Any) -> _Step:
         first: _Step | None = None
         for scale in MARGIN_SCALES:
-            self.B.margin_scale = scale
-            try:
-                st = step(self, *args, **kwargs)
-            finally:
-                self.B.margin_scale = 1.0
+            st = attempt(self, scale, args, kwargs)
             if not st.ok or st.result is None or _sound(st.result):
+                if not st.ok and first is None and scale == MARGIN_SCALES[0] and st.status != "infeasible":
+                    # strict margins can leave no interior (a Gram that must be singular):
+                    # try without them; the exact verifier decides whether the result stands
+                    return attempt(self, 0.0, args, kwargs)
                 return st if st.ok or first is None else first
             first = first or st
         return first if first is not None else st
@@ -578,7 +586,7 @@ class Synthesis:
         F = B.closed_loop(u)
         prog = SOSProgram(self.names)
         V = prog.new_poly(_mons(self.n, 2, self.deg.value), "V")
-        e1 = V - _sq_norm(self.names) * o.eps_V
+        e1 = V - _sq_norm(self.names, P.c1_weights) * o.eps_V
         rest = AffinePoly.from_poly(-P.q - B.uRu(u))
         prog.add_sos(e1, "C1", B.margin(rest))
         e2 = -V.lie(F) + rest

@@ -95,7 +95,7 @@ def _half_basis(n: int, deg: int, vanish: bool = False) -> np.ndarray:
     return _mons(n, 1 if vanish and deg >= 2 else 0, deg // 2)
 
 
-def _clean(p: Poly, tol: float = 1e-13) -> Poly:
+def _clean(p: Poly, tol: float = 1e-9) -> Poly:
     """Drop coefficients that are float noise relative to the largest one."""
     return p.prune(tol, relative=True)
 
@@ -237,6 +237,7 @@ def _solver_settings(solver: str) -> dict[str, Any]:
 # ---------------------------------------------------------------- the steps
 
 MARGIN_SCALES = (1.0, 30.0, 900.0)
+H_COEF_BOUND = 100.0  # |coefficients| of a barrier of degree > 2 (scaled states, h(0) = 1)
 
 
 def _sound(res: SOSResult) -> bool:
@@ -454,7 +455,10 @@ class Synthesis:
             prog.add_constraint(0.5 * (Pmat + Pmat.T) >> 1e-6 * np.eye(self.n) * float(np.trace(P0)) / self.n)
             prog.minimize(cp.trace(W @ Pmat))
         else:
+            # maximize the mean of h over the domain, with the coefficients bounded (h(0) = 1 fixes
+            # the scale): without a bound the optimum runs off to infinity and the solve degrades
             w = self.moments(h.exps)
+            prog.add_constraint(cp.abs(hv) <= H_COEF_BOUND)
             prog.minimize(-(w @ hv) / float(np.prod([b - a for a, b in self.P.domain])))
         res = B.solve(prog)
         if not res.ok:
@@ -531,10 +535,14 @@ class Synthesis:
     def barrier(self, F: list[Poly], u_desc: str) -> tuple[list[tuple[Poly, Poly, list[CertRecord]]], list[str]]:
         """Barrier search B(u) for a fixed policy.
 
-        Returns the certified ``(h, Z, certificates)`` of every round, smallest set first, and notes:
-        the caller takes the largest set on which the evaluation holds with delta = 0.
+        Starts from a sublevel set of the linearization's Lyapunov function (Z from a Z step), or,
+        when none is certified, from Prajna's convex form (Z = 0: dh/dt >= 0 everywhere), then
+        enlarges the set by alternating h steps and Z steps.  Returns the certified
+        ``(h, Z, certificates)`` of every round, smallest set first, and notes: the caller takes the
+        largest set on which the evaluation holds with delta = 0.
         """
         notes: list[str] = []
+        out: list[tuple[Poly, Poly, list[CertRecord]]] = []
         h: Poly | None = None
         Z: Poly | None = None
         for cand in self.initial_barrier_guess(F):
@@ -542,40 +550,40 @@ class Synthesis:
             if st.ok:
                 h, Z = cand, st.values["Z"]
                 break
-        if h is None:
-            # Prajna's convex form: Z = 0 (dh/dt >= 0 globally), h free
+        if h is not None:
+            fb = self.fixed_barrier_records(h)
+            if fb.ok:
+                out.append((h, Z, [self.c4_record(self.z_step(h, F), u_desc)] + fb.records))
+            hs = self.h_step(F, Z, h, u_desc)
+            if hs.ok:
+                h = hs.values["h"]
+                out.append((h, Z, hs.records))
+        if not out:
             Z = Poly.zero(self.names)
-            st = self.h_step(F, Z, None, u_desc)
-            if not st.ok:
+            hs = self.h_step(F, Z, None, u_desc)
+            if not hs.ok:
                 raise InfeasibleError(
-                    f"no barrier certificate for {u_desc} at degree {self.deg.barrier} "
-                    f"(Lyapunov-level start and the global Prajna form both failed: {st.status})",
+                    f"no barrier certificate for {u_desc} at degree {self.deg.barrier}: neither a Lyapunov sublevel "
+                    f"set nor the global form (Z = 0) satisfies C4/C5/C6 ({hs.status})",
                     condition="C4/C5/C6", suggestion="raise degrees.barrier, or start from a more conservative policy",
                 )
-            notes.append("initial barrier from the global (Z = 0) form")
-            return [(st.values["h"], Z, st.records)], notes
-        out: list[tuple[Poly, Poly, list[CertRecord]]] = []
-        fb = self.fixed_barrier_records(h)
-        if fb.ok:
-            st = self.z_step(h, F)
-            out.append((h, Z, [self.c4_record(st, u_desc)] + fb.records))
-        # alternate h step / Z step to enlarge the set
+            notes.append("initial barrier from the global form (Z = 0: dh/dt >= 0 everywhere)")
+            h = hs.values["h"]
+            out.append((h, Z, hs.records))
+        # enlarge: alternate Z step (fix h) and h step (fix Z)
         area = safe_set_size(h, self.P) or 0.0
         for _ in range(self.o.barrier_rounds):
-            st = self.h_step(F, Z, h, u_desc)
-            if not st.ok:
-                break
-            h = st.values["h"]
-            out.append((h, Z, st.records))
             zs = self.z_step(h, F)
-            area_new = safe_set_size(h, self.P) or 0.0
-            if not zs.ok or area_new <= area * (1 + 1e-2):
+            if not zs.ok:
                 break
-            area = area_new
-            Z = zs.values["Z"]
-        if not out:
-            raise InfeasibleError(f"the initial barrier guess fails C5/C6 ({fb.status})", condition="C5/C6",
-                                  suggestion="raise degrees.barrier")
+            hs = self.h_step(F, zs.values["Z"], h, u_desc)
+            if not hs.ok:
+                break
+            area_new = safe_set_size(hs.values["h"], self.P) or 0.0
+            if area_new <= area * (1 + 1e-2):
+                break
+            h, Z, area = hs.values["h"], zs.values["Z"], area_new
+            out.append((h, Z, hs.records))
         return out, notes
 
     # ------------------------------------------------------------ evaluation

@@ -73,7 +73,8 @@ class Report:
 
     @property
     def ok(self) -> bool:
-        return all(c.ok for c in self.checks) and not self.counterexamples
+        """Every claim holds — and there is at least one (an empty result proves nothing)."""
+        return bool(self.checks) and all(c.ok for c in self.checks) and not self.counterexamples
 
     def to_json(self) -> dict[str, Any]:
         return {

@@ -214,7 +214,8 @@ def run_one(path: str, out: str, profile: str = "full") -> dict[str, Any]:
         rep = verify_result(data)
         times["verify"] += time.perf_counter() - tv
         row["tier"] = _worst_tier([c.tier for c in rep.checks])
-        row["verify_ok"] = rep.ok
+        # a run that certified nothing has nothing to verify; that is its status, not a verification failure
+        row["verify_ok"] = rep.ok or not its
         row["verify_failures"] = [f"iterate {c.iterate} {c.id}: {c.detail}" for c in rep.checks if not c.ok][:5]
         # simulation, when the module exists
         sim = _simulator()

@@ -153,10 +153,23 @@ class C4Invariance(Certificate):
         return lie_derivative(ctx.h, ctx.F) + ctx.Z * ctx.h
 
 
-class C5Avoidance(Certificate):
-    """C5 avoidance of unsafe set j: ``-h - eps_h - sum_k s_k p_jk = m' Q m``, s_k SOS.
+def generators(polys: list[Poly] | tuple[Poly, ...]) -> list[Poly]:
+    """The S-procedure generators of ``{p_k >= 0}``: each ``p_k``, then each product ``p_i p_j`` (i < j).
 
-    On ``X_u^j = {p_jk >= 0}``: ``h <= -eps_h < 0``, so the safe set avoids X_u^j.
+    Products are nonnegative on the set too; they are what lets a concave h be bounded below on a box.
+    Multiplier ``s{k}`` of C5/C6 belongs to generator k; a missing multiplier is zero.
+    """
+    out = list(polys)
+    for i in range(len(polys)):
+        for j in range(i + 1, len(polys)):
+            out.append(polys[i] * polys[j])
+    return out
+
+
+class C5Avoidance(Certificate):
+    """C5 avoidance of unsafe set j: ``-h - eps_h - sum_k s_k g_k = m' Q m``, s_k SOS, g_k the generators.
+
+    On ``X_u^j = {p_jk >= 0}`` every generator is >= 0, so ``h <= -eps_h < 0``: the safe set avoids X_u^j.
     """
 
     kind, title = "C5", "avoidance"
@@ -165,13 +178,14 @@ class C5Avoidance(Certificate):
     def polynomial(cls, ctx: Context, rec: CertRecord, exact: bool = True) -> Poly:
         j = int(rec.data["set"])
         p = -ctx.h - ctx.eps_h
-        for k, pk in enumerate(ctx.unsafe[j]):
-            p = p - _mult(rec, f"s{k}", exact, ctx.names) * pk
+        for k, gk in enumerate(generators(ctx.unsafe[j])):
+            if f"s{k}" in rec.multipliers:
+                p = p - _mult(rec, f"s{k}", exact, ctx.names) * gk
         return p
 
 
 class C6Containment(Certificate):
-    """C6 containment: ``h - sum_k s_k p_0k = m' Q m``, s_k SOS, and ``h(0) > 0``.
+    """C6 containment: ``h - sum_k s_k g_k = m' Q m`` (g_k the generators of X_0), s_k SOS, and ``h(0) > 0``.
 
     Proves the initial set ``X_0 = {p_0k >= 0}`` lies in ``{h >= 0}`` (and the origin with h(0) > 0).
     """
@@ -181,8 +195,9 @@ class C6Containment(Certificate):
     @classmethod
     def polynomial(cls, ctx: Context, rec: CertRecord, exact: bool = True) -> Poly:
         p = ctx.h
-        for k, pk in enumerate(ctx.initial):
-            p = p - _mult(rec, f"s{k}", exact, ctx.names) * pk
+        for k, gk in enumerate(generators(ctx.initial)):
+            if f"s{k}" in rec.multipliers:
+                p = p - _mult(rec, f"s{k}", exact, ctx.names) * gk
         return p
 
 

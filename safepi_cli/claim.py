@@ -94,14 +94,8 @@ def _c5(problem: Problem, B: Any, h: Poly, j: int) -> tuple[CertRecord | None, s
     S = problem.unsafe[j]
     prog = SOSProgram(problem.states)
     t = prog.new_scalar("t")
-    expr = -AffinePoly.from_poly(h) - t
-    mults = {}
-    for k, pk in enumerate(S.polys):
-        name = f"C5_{j}_s{k}"
-        sk = B.sos_mult(prog, B.mdeg(max(h.degree(), pk.degree()), pk.degree()), name)
-        expr = expr - sk * pk
-        mults[f"s{k}"] = name
     cname = f"C5_{j}"
+    expr, mults = B.s_procedure(prog, -AffinePoly.from_poly(h) - t, S.polys, h.degree(), cname)
     prog.add_sos(expr, cname, B.margin(expr))
     tv = prog.variable_vector(t)
     prog.add_constraint(tv <= 1.0)
@@ -140,9 +134,8 @@ def _c6(problem: Problem, B: Any, h: Poly) -> tuple[CertRecord | None, str]:
     res = B.solve(prog)
     if not res.ok:
         return None, f"no SOS certificate that the initial set lies in {{h >= 0}} ({res.status})"
-    cname, mnames = c6
-    return B.record("C6", cname, "the initial set lies in {h >= 0}", res, cname,
-                    {f"s{k}": mn for k, mn in enumerate(mnames)}, {}), ""
+    cname, mults = c6
+    return B.record("C6", cname, "the initial set lies in {h >= 0}", res, cname, mults, {}), ""
 
 
 def _c1c2(problem: Problem, B: Any, V: Poly, h: Poly | None, u: list[Poly], F: list[Poly]) -> tuple[list[CertRecord], list[str]]:

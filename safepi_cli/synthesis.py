@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .certificate import CertRecord
+from .certificate import CertRecord, generators
 from .errors import InfeasibleError
 from .poly import Poly, lie_derivative, moment_vector, monomials_of_degree
 from .sos import AffinePoly, SOSProgram, SOSResult
@@ -176,48 +176,51 @@ class _Builder:
         return AffinePoly.from_poly(lie_derivative(h, F)) + Z * h
 
     def z_degree(self, h_deg: int, F: list[Poly]) -> int:
+        """Degree of Z in C4: ``Z h`` reaches the degree of ``dh/dx F``, and C4 has even degree."""
         fdeg = max((p.degree() for p in F), default=1)
-        return max(0, h_deg - 1 + fdeg - h_deg)
+        d = max(0, fdeg - 1)
+        return d + 1 if (d + h_deg) % 2 else d
 
-    def avoidance(self, prog: SOSProgram, h: AffinePoly | Poly, h_deg: int) -> list[tuple[str, list[str], np.ndarray]]:
-        """Add C5 for every unsafe set; returns (constraint name, multiplier names, basis)."""
+    def s_procedure(self, prog: SOSProgram, expr: AffinePoly, polys: tuple[Poly, ...], h_deg: int,
+                    prefix: str) -> tuple[AffinePoly, dict[str, str]]:
+        """``expr - sum_k s_k g_k`` over the set's generators (products only up to the degree of h)."""
+        top = max([h_deg] + [p.degree() for p in polys])
+        mults: dict[str, str] = {}
+        for k, gk in enumerate(generators(polys)):
+            if gk.degree() > top:
+                continue
+            name = f"{prefix}_s{k}"
+            sk = self.sos_mult(prog, self.mdeg(top, gk.degree()), name)
+            expr = expr - sk * gk
+            mults[f"s{k}"] = name
+        return expr, mults
+
+    def avoidance(self, prog: SOSProgram, h: AffinePoly | Poly, h_deg: int) -> list[tuple[str, dict[str, str], int]]:
+        """Add C5 for every unsafe set; returns (constraint name, multiplier names, set index)."""
         out = []
         for j, S in enumerate(self.P.unsafe):
-            expr = -(_lift(h)) - self.o.eps_h
-            mnames = []
-            for k, pk in enumerate(S.polys):
-                name = f"C5_{j}_s{k}"
-                sk = self.sos_mult(prog, self.mdeg(max(h_deg, pk.degree()), pk.degree()), name)
-                expr = expr - sk * pk
-                mnames.append(name)
             cname = f"C5_{j}"
+            expr, mults = self.s_procedure(prog, -(_lift(h)) - self.o.eps_h, S.polys, h_deg, cname)
             prog.add_sos(expr, cname, self.margin(expr))
-            out.append((cname, mnames, j))
+            out.append((cname, mults, j))
         return out
 
-    def containment(self, prog: SOSProgram, h: AffinePoly | Poly, h_deg: int) -> tuple[str, list[str]] | None:
+    def containment(self, prog: SOSProgram, h: AffinePoly | Poly, h_deg: int) -> tuple[str, dict[str, str]] | None:
+        """Add C6 for the initial set (if any)."""
         S = self.P.initial_set
         if S is None:
             return None
-        expr = _lift(h)
-        mnames = []
-        for k, pk in enumerate(S.polys):
-            name = f"C6_s{k}"
-            sk = self.sos_mult(prog, self.mdeg(max(h_deg, pk.degree()), pk.degree()), name)
-            expr = expr - sk * pk
-            mnames.append(name)
+        expr, mults = self.s_procedure(prog, _lift(h), S.polys, h_deg, "C6")
         prog.add_sos(expr, "C6", self.margin(expr))
-        return "C6", mnames
+        return "C6", mults
 
     def barrier_records(self, res: SOSResult, c5: list, c6: Any, Z: Poly, u_desc: str) -> list[CertRecord]:
         recs = []
-        for cname, mnames, j in c5:
-            mults = {f"s{k}": mn for k, mn in enumerate(mnames)}
+        for cname, mults, j in c5:
             recs.append(self.record("C5", cname, f"h <= -eps_h = -{self.o.eps_h:g} on unsafe set {j}", res, cname, mults,
                                     {"set": j, "eps_h": self.o.eps_h}))
         if c6 is not None:
-            cname, mnames = c6
-            mults = {f"s{k}": mn for k, mn in enumerate(mnames)}
+            cname, mults = c6
             recs.append(self.record("C6", cname, "the initial set lies in {h >= 0}", res, cname, mults, {}))
         return recs
 
@@ -416,8 +419,8 @@ class Synthesis:
 
     # ------------------------------------------------------------ barrier: h step (fix Z, u)
     @robust
-    def h_step(self, F: list[Poly], Z: Poly, h_prev: Poly | None, u_desc: str) -> _Step:
-        """Fix u and Z; find h with h(0) = 1 enlarging {h >= 0} subject to C4, C5, C6."""
+    def h_step(self, F: list[Poly], Z: Poly, h_prev: Poly | None, u_desc: str, contain: bool = True) -> _Step:
+        """Fix u and Z; find h with h(0) = 1 enlarging {h >= 0} subject to C4, C5 (and C6 when ``contain``)."""
         B = self.B
         dh = self.deg.barrier
         prog = SOSProgram(self.names)
@@ -428,7 +431,7 @@ class Synthesis:
         expr = B.c4_expr(h, F, Z)
         prog.add_sos(expr, "C4", B.margin(expr))
         c5 = B.avoidance(prog, h, dh)
-        c6 = B.containment(prog, h, dh)
+        c6 = B.containment(prog, h, dh) if contain else None
         if dh == 2:
             # majorize-minimize log det of P = -Hess/2: minimize tr(P_prev^{-1} P) with P >= small I
             idx = {tuple(e): k for k, e in enumerate(h.exps.tolist())}
@@ -554,6 +557,8 @@ class Synthesis:
             fb = self.fixed_barrier_records(h)
             if fb.ok:
                 out.append((h, Z, [self.c4_record(self.z_step(h, F), u_desc)] + fb.records))
+            elif self.P.initial_set is not None:
+                h, Z = self.grow_to_contain(F, h, Z, u_desc)
             hs = self.h_step(F, Z, h, u_desc)
             if hs.ok:
                 h = hs.values["h"]
@@ -586,14 +591,44 @@ class Synthesis:
             out.append((h, Z, hs.records))
         return out, notes
 
+    def grow_to_contain(self, F: list[Poly], h: Poly, Z: Poly, u_desc: str) -> tuple[Poly, Poly]:
+        """Enlarge an invariant set that avoids the unsafe sets (C4, C5 only) until it can hold X0."""
+        for _ in range(self.o.barrier_rounds):
+            hs = self.h_step(F, Z, h, u_desc, contain=False)
+            if not hs.ok:
+                break
+            h = hs.values["h"]
+            if self.fixed_barrier_records(h).ok:
+                break
+            zs = self.z_step(h, F)
+            if not zs.ok:
+                break
+            Z = zs.values["Z"]
+        return h, Z
+
     # ------------------------------------------------------------ evaluation
+    def value_degree(self, F: list[Poly], u: list[Poly]) -> int:
+        """Degree of V: the requested one, lowered by one when that makes C2's degree odd.
+
+        An odd top degree of C2 must cancel exactly, which a floating-point solution cannot do.
+        """
+        d = self.deg.value
+
+        def c2_degree(dv: int) -> int:
+            return max(dv - 1 + max(p.degree() for p in F), 2 * max((p.degree() for p in u), default=0),
+                       self.P.q.degree())
+
+        if c2_degree(d) % 2 and d > 2 and c2_degree(d - 1) % 2 == 0:
+            return d - 1
+        return d
+
     @robust
     def evaluate(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool, use_c3: bool = True) -> _Step:
         """E(u, h): min int_Omega V (+ K_delta delta^2) s.t. C1, C2 (on {h >= 0}), C3."""
         P, B, o = self.P, self.B, self.o
         F = B.closed_loop(u)
         prog = SOSProgram(self.names)
-        V = prog.new_poly(_mons(self.n, 2, self.deg.value), "V")
+        V = prog.new_poly(_mons(self.n, 2, self.value_degree(F, u)), "V")
         e1 = V - _sq_norm(self.names, P.c1_weights) * o.eps_V
         rest = AffinePoly.from_poly(-P.q - B.uRu(u))
         prog.add_sos(e1, "C1", B.margin(rest))

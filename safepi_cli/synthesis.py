@@ -130,9 +130,9 @@ class _Builder:
         self.margin_scale = 1.0
 
     # ------------------------------------------------------------ pieces
-    def margin(self, p: AffinePoly) -> float:
-        """Strictness of a Gram block, relative to the fixed part of its polynomial."""
-        return self.margin_scale * self.o.gram_margin * max(_scale(p), 1.0)
+    def margin(self, p: AffinePoly, floor: float = 1.0) -> float:
+        """Strictness of a Gram block, relative to the fixed part of its polynomial (at least ``floor``)."""
+        return self.margin_scale * self.o.gram_margin * max(_scale(p), floor)
 
     def mdeg(self, rest_degree: int, h_degree: int) -> int:
         d = _even_floor(rest_degree - h_degree)
@@ -243,18 +243,26 @@ MARGIN_SCALES = (1.0, 30.0, 900.0)
 H_COEF_BOUND = 100.0  # |coefficients| of a barrier of degree > 2 (scaled states, h(0) = 1)
 
 
-def _sound(res: SOSResult) -> bool:
-    """Float proxy of exact verifiability: each strict Gram block keeps its margin after projection."""
+def _sound(res: SOSResult, strict: bool = True) -> bool:
+    """Float proxy of exact verifiability: each strict Gram block keeps its margin after projection.
+
+    ``strict=False`` only asks that the projected block is not provably indefinite.
+    """
     for g in res.grams.values():
         if g.size == 0 or g.margin <= 0:
             continue
-        if g.min_eig <= 0.25 * g.margin or g.min_eig <= 4 * g.size * g.residual:
+        need = max(0.25 * g.margin, 4 * g.size * g.residual) if strict else g.size * g.residual
+        if g.min_eig <= need:
             return False
     return True
 
 
 def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
-    """Re-solve a step with larger Gram margins when its solution would not survive exact verification."""
+    """Re-solve a step with larger Gram margins when its solution would not survive exact verification.
+
+    A solution that stays unverifiable (a Gram block indefinite beyond what projection can repair) is
+    reported as a failed step ("unverifiable"), so the algorithm falls back instead of writing it.
+    """
 
     def attempt(self: Synthesis, scale: float, args: Any, kwargs: Any) -> _Step:
         self.B.margin_scale = scale
@@ -268,14 +276,20 @@ def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
         first: _Step | None = None
         for scale in MARGIN_SCALES:
             st = attempt(self, scale, args, kwargs)
-            if not st.ok or st.result is None or _sound(st.result):
-                if not st.ok and first is None and scale == MARGIN_SCALES[0] and st.status != "infeasible":
-                    # strict margins can leave no interior (a Gram that must be singular):
-                    # try without them; the exact verifier decides whether the result stands
-                    return attempt(self, 0.0, args, kwargs)
-                return st if st.ok or first is None else first
+            if not st.ok and first is None and scale == MARGIN_SCALES[0] and st.status != "infeasible":
+                # strict margins can leave no interior (a Gram that must be singular):
+                # try without them; the exact verifier decides whether the result stands
+                st = attempt(self, 0.0, args, kwargs)
+            if st.ok and (st.result is None or _sound(st.result)):
+                return st
+            if not st.ok and first is None:
+                return st
+            if not st.ok:
+                break
             first = first or st
-        return first if first is not None else st
+        if first.result is not None and not _sound(first.result, strict=False):
+            return _Step(False, "unverifiable", result=first.result)
+        return first
 
     return wrapper
 
@@ -631,7 +645,7 @@ class Synthesis:
         V = prog.new_poly(_mons(self.n, 2, self.value_degree(F, u)), "V")
         e1 = V - _sq_norm(self.names, P.c1_weights) * o.eps_V
         rest = AffinePoly.from_poly(-P.q - B.uRu(u))
-        prog.add_sos(e1, "C1", B.margin(rest))
+        prog.add_sos(e1, "C1", B.margin(rest, floor=0.0))
         e2 = -V.lie(F) + rest
         delta = None
         if allow_delta:
@@ -644,7 +658,7 @@ class Synthesis:
             sP = B.sos_mult(prog, B.mdeg(d2, h.degree()), "C2_sigma_P", vanish=True)
             e2 = e2 - sP * h
             mults2["sigma_P"] = "C2_sigma_P"
-        prog.add_sos(e2, "C2", B.margin(rest))
+        prog.add_sos(e2, "C2", B.margin(rest, floor=0.0))
         mults3: dict[str, str] = {}
         use_c3 = use_c3 and V_prev is not None and o.monotone != "off"
         if use_c3:

@@ -14,9 +14,9 @@
 #   The degree-6 part of C2, -dV4/dx . e kn (x1-x3)^3 with e = [0, -1/mb, 0, 1/mw], is indefinite unless it
 #   vanishes, so every cubic monomial of the Gram basis must get a zero diagonal entry (and a quadratic V is
 #   infeasible: it would need P e = 0). Clarabel stops with NumericalError (its cost climbs towards the
-#   boundary), SCS reaches max_iters with 'inaccurate' and its answer fails exact verification (C1 pivot
-#   -5e-11 unscaled, -1.7e-3 with states scaled to [-1, 1]^4). Fix belongs in the SOS layer (facial reduction:
-#   drop Gram monomials whose diagonal is forced to zero) - not in this file.
+#   boundary), the margin-free retry and the SCS fallback return 'inaccurate' answers whose Gram blocks stay
+#   indefinite after projection, so safepi reports 'C2 (performance) infeasible ... (unverifiable)' rather than
+#   write an unproven certificate. The fix belongs in the SOS layer (facial reduction), not in this file.
 name: car_suspension
 description: radpbook Ch4 Ex1 - quarter-car suspension with cubic spring, a numerical-robustness case
 states: [x1, x2, x3, x4]
@@ -37,6 +37,6 @@ options: {max_iterations: 10, tolerance: 1.0e-4, monotone: 'off', eps_V: 1.0e-4}
 simulate: {horizon: 5, initial_states: [[0.5, 0, 0, 0], [0, 10, 0, 0], [0, 0, 0.5, 0]]}
 expect:
   status: failed
-  reason: fails exact verification
+  reason: C2 (performance)
   note: published int V not reached - C2 for u0 has no interior (see header); SCS fallback inaccurate
   int_V_published: [11768.1, 9922.31, 8541.02, 6733.99, 4711.65, 3674.88, 3484.81, 3479.39, 3479.39, 3479.36]

@@ -30,10 +30,9 @@ domain: [[-0.2, 0.2], [-0.5, 0.5], [-0.5, 0.5]]
 degrees: {value: 4, barrier: 2, safe_input: 3}
 options: {max_iterations: 10, tolerance: 1.0e-4}
 simulate: {horizon: 20, initial_states: [[0.15, 0.5, 0.5], [-0.5, -0.5, 0.5], [0.1, 0.8, -0.3]]}
-# Outcome here (expected failure, synthesis side): with the LQR policy the closed loop f + g u is quadratic
-#   (g is affine in x), the Z degree rule gives deg Z = deg F - 1 = 1 and C4 = dh/dx F + Z h has odd degree 3:
-#   its cubic part must cancel exactly, so every Lyapunov-level candidate and the Z = 0 form are infeasible
-#   ('no barrier certificate for u0 at degree 2'). Rounding deg Z up so that C4 has even degree would fix it.
+# Outcome here: certified from the LQR policy. With g affine in x the closed loop is quadratic; safepi rounds
+#   deg Z up so that C4 has even degree (an odd top degree would have to cancel exactly).
 expect:
-  status: failed
-  reason: no barrier certificate
+  status: certified
+  delta: 0
+  tier: exact

@@ -28,12 +28,11 @@ domain: [[-1, 1], [-1, 1]]
 degrees: {value: 4, barrier: 2, safe_input: 3}
 options: {max_iterations: 10, tolerance: 1.0e-4}
 simulate: {horizon: 15, initial_states: [[0.5, 0.5], [-0.5, 0.5], [0.5, -0.5], [-0.5, -0.5]]}
-# Outcome here (expected failure, synthesis side): the initial barrier candidates are levels of the Lyapunov
-#   function of the closed-loop linearization (A'P + PA = -I); the largest level that avoids the unsafe
-#   half-planes (0.9 * 0.405) does not contain the corner (0.5, 0.5) of X0 (W = 0.755), so C6 fails for every
-#   candidate and the run stops. A quadratic certificate exists: e.g. P = [1.128 0.405; 0.405 1.348] gives
-#   an ellipse containing X0, inside the box, with dW/dt <= -2.2 on its boundary (sampled). degrees.barrier 4
-#   fails the same way. The Z = 0 (global) form fails because of the Gram margin (dW/dt has no x^2 term).
+# Outcome here: the largest Lyapunov level that avoids the half-planes does not contain X0's corners; safepi
+#   grows the invariant ellipse (C4, C5 only) until it holds X0, then certifies C6 with the S-procedure on
+#   the box's pairwise products (x - 0.5)(x + 0.5) etc. The LQR baseline is already LQR-optimal for the
+#   linearization, so int V barely moves (4.6227 -> 4.6227).
 expect:
-  status: failed
-  reason: initial barrier guess fails
+  status: certified
+  delta: 0
+  tier: exact

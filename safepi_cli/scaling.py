@@ -34,10 +34,16 @@ class Scaling:
 
     @classmethod
     def for_problem(cls, problem: Problem) -> Scaling:
-        """Powers of two nearest to the half-widths of the domain (identity when scaling is off)."""
+        """Balance the domain's half-widths (powers of two, the widest state unscaled; identity when off).
+
+        Only the ratios matter for conditioning: an overall factor would only shrink the cost and its
+        margins against the solver's absolute tolerances (measured: it hurt gadp_fault_tolerant).
+        """
         if not problem.options.scale_states:
             return cls(tuple(1.0 for _ in problem.states))
-        return cls(tuple(_pow2(max(abs(a), abs(b))) for a, b in problem.domain))
+        half = [_pow2(max(abs(a), abs(b))) for a, b in problem.domain]
+        top = max(half)
+        return cls(tuple(v / top for v in half))
 
     @property
     def identity(self) -> bool:

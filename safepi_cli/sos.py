@@ -271,6 +271,7 @@ class GramRecord:
     residual: float = 0.0
     min_eig: float = 0.0
     margin: float = 0.0
+    projected_min_eig: float = 0.0  # after the least-norm correction that makes m'Qm = p (floats)
 
     @property
     def size(self) -> int:
@@ -495,10 +496,32 @@ def _max_abs(x: np.ndarray) -> float:
 
 def _gram_record(name: str, basis: np.ndarray, Q: np.ndarray, p: Poly | None, margin: float = 0.0) -> GramRecord:
     min_eig = float(np.linalg.eigvalsh(Q).min()) if Q.size else 0.0
-    resid = 0.0
-    if p is not None:
+    resid, proj = 0.0, min_eig
+    if p is not None and Q.size:
         resid = _max_abs((gram_poly(basis, Q, p.names) - p).coefs)
-    return GramRecord(name, basis, Q, resid, min_eig, margin)
+        proj = float(np.linalg.eigvalsh(project_gram_float(basis, Q, p)).min())
+    return GramRecord(name, basis, Q, resid, min_eig, margin, proj)
+
+
+def project_gram_float(basis: np.ndarray, Q: np.ndarray, p: Poly) -> np.ndarray:
+    """The least-norm correction of Q with ``m' Q m = p`` on the Gram monomials (what the verifier does exactly).
+
+    The coefficient map is diagonal over monomial pairs: each residual is spread equally over its pairs.
+    Monomials of p that no pair produces are left out (the exact verifier rejects them).
+    """
+    k = basis.shape[0]
+    mons, A = gram_map(basis)
+    target = np.zeros(mons.shape[0])
+    pos = {tuple(r): i for i, r in enumerate(mons.tolist())}
+    for e, c in zip(p.exps.tolist(), p.coefs.tolist()):
+        i = pos.get(tuple(e))
+        if i is not None:
+            target[i] = float(c)
+    vecQ = Q.reshape(-1, order="F")
+    counts = np.asarray(A.sum(axis=1)).reshape(-1)
+    corr = A.T @ ((target - A @ vecQ) / counts)
+    out = (vecQ + corr).reshape(k, k, order="F")
+    return 0.5 * (out + out.T)
 
 
 def gram_poly(basis: np.ndarray, Q: np.ndarray, names: tuple[str, ...]) -> Poly:

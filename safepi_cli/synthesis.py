@@ -240,7 +240,7 @@ def _solver_settings(solver: str) -> dict[str, Any]:
 # ---------------------------------------------------------------- the steps
 
 MARGIN_SCALES = (1.0, 30.0, 900.0)
-H_COEF_BOUND = 100.0  # |coefficients| of a barrier of degree > 2 (scaled states, h(0) = 1)
+H_COEF_BOUND = 1e3  # |coefficients| of a barrier of degree > 2 (scaled states, h(0) = 1)
 
 
 def _sound(res: SOSResult, strict: bool = True) -> bool:
@@ -251,8 +251,7 @@ def _sound(res: SOSResult, strict: bool = True) -> bool:
     for g in res.grams.values():
         if g.size == 0 or g.margin <= 0:
             continue
-        need = max(0.25 * g.margin, 4 * g.size * g.residual) if strict else g.size * g.residual
-        if g.min_eig <= need:
+        if g.projected_min_eig <= (0.25 * g.margin if strict else 0.0):
             return False
     return True
 
@@ -791,7 +790,10 @@ class Synthesis:
             if self.trivial:
                 h, Z, recs, bn = self.trivial_h(), Poly.zero(self.names), [], ["no unsafe sets: h = 1"]
             else:
-                cands, bn = self.barrier(F, "the autonomous dynamics")
+                try:
+                    cands, bn = self.barrier(F, "the autonomous dynamics")
+                except InfeasibleError as exc:
+                    return SynthesisResult(iterates, "failed", str(exc), notes, "none", exc)
                 h, Z, recs = cands[-1]
             it = Iterate(0, None, h, Z, None, 0.0, None, None, safe_set_size(h, P), recs, notes=bn,
                          times={"total": time.perf_counter() - t0})

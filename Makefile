@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test unit corpus bench lint clean
+.PHONY: demo test bench lint clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (or: make PYTHON=python3)"; exit 2; }
@@ -19,9 +19,11 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check safepi_cli tests benchmarks
 	$(BIN)/pytest -q tests
+	$(BIN)/safepi batch problems --profile quick --check --jobs 2 --out results/batch
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/sos_layer.py
+	$(BIN)/python benchmarks/corpus.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check safepi_cli tests benchmarks

@@ -7,6 +7,7 @@ Heavy imports (cvxpy, casadi, matplotlib) happen inside the commands, so `safepi
 from __future__ import annotations
 
 import json
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -32,6 +33,8 @@ def _console(quiet: bool = False) -> Any:
 
 def _run(fn: Callable[[], int]) -> None:
     """Run a command body; turn safepi errors into messages and exit codes."""
+    # a Clarabel panic is caught and reported as a solver status; spare the user its Rust backtrace
+    os.environ["RUST_BACKTRACE"] = "0"
     try:
         code = fn()
     except SafepiError as exc:

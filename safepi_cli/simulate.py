@@ -518,7 +518,7 @@ def _build_optimal(model: ResultModel, settings: SimSettings, substeps: int = 2)
         opti.subject_to(g(X[:, 1:]) <= -UNSAFE_MARGIN)
     J = ca.sum2(C)
     opti.minimize(J)
-    opti.solver("ipopt", {"print_time": False, "error_on_fail": False},
+    opti.solver("ipopt", {"print_time": False, "error_on_fail": False, "show_eval_warnings": False},
                 {"print_level": 0, "sb": "yes", "max_iter": 500, "tol": 1e-10, "acceptable_tol": 1e-8})
     return _OptimalProblem(opti, X, U, x0, J, N)
 

@@ -124,7 +124,13 @@ def expectations(expect: dict[str, Any], profile: str) -> dict[str, Any]:
 
 
 def _solver_times(data: dict[str, Any]) -> dict[str, float]:
-    """Formulate / compile / solve seconds of the SOS programs whose certificates were kept."""
+    """Formulate / compile / solve seconds of every SOS program of the run (``timing`` of the result file).
+
+    Older result files without ``timing``: the programs whose certificates were kept.
+    """
+    tm = data.get("timing")
+    if isinstance(tm, dict) and "solve" in tm:
+        return {k: float(tm.get(k, 0.0)) for k in ("formulate", "compile", "solve", "programs")}
     fo = co = so = 0.0
     n = 0
     for it in data.get("iterates", []) or []:

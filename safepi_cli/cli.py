@@ -40,6 +40,12 @@ def _run(fn: Callable[[], int]) -> None:
     except SafepiError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(exc.exit_code) from None
+    except Exception as exc:  # noqa: BLE001 - the CLI boundary: a bug is reported, not dumped
+        if os.environ.get("SAFEPI_DEBUG"):
+            raise
+        typer.echo(f"internal error (a bug in safepi, please report it): {type(exc).__name__}: {exc}\n"
+                   "rerun with SAFEPI_DEBUG=1 for the traceback", err=True)
+        raise typer.Exit(3) from None
     raise typer.Exit(code)
 
 
@@ -78,6 +84,8 @@ def solve(
                 f"u_safe {_fmt(row['intervention'], 3)}  set {_fmt(row['safe_area'], 4)}  {row['time']:.1f}s",
                 soft_wrap=True,
             )
+            for note in row.get("notes", []):
+                con.print(f"         note: {note}", soft_wrap=True)
 
         con.print(f"[bold]safepi solve[/bold] {prob.name}: n = {prob.n}, m = {prob.m}, {len(prob.unsafe)} unsafe set(s)")
         outcome = run_solve(prob, out, progress)

@@ -30,7 +30,3 @@ class InfeasibleError(SafepiError):
 
 class SolverFailure(SafepiError):
     """The numerical solver failed (crash, numerical error) and no fallback worked."""
-
-
-class VerificationFailure(SafepiError):
-    """A certificate written by safepi does not pass its own exact verifier."""

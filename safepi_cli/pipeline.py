@@ -12,12 +12,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .errors import VerificationFailure
-from .result import iterate_to_json, result_to_json, write_json_atomic
+from .result import iterate_to_json, problem_to_json, result_to_json, write_json_atomic
 from .scaling import Scaling
 from .spec import Problem
 from .synthesis import Iterate, Progress, Synthesis, SynthesisResult, safe_set_size
-from .verify import ProblemData, problem_data, verify_iterate
+from .verify import ProblemData, check_iterate, problem_data
 
 
 @dataclass
@@ -45,9 +44,11 @@ class _Keeper:
         self.progress = progress
         self.iterates: list[Iterate] = []
         self.encoded: list[dict[str, Any]] = []
+        self.rejections: list[str] = []
         self.verify_seconds = 0.0
 
-    def __call__(self, it_z: Iterate) -> None:
+    def __call__(self, it_z: Iterate) -> bool:
+        """Accept (verify, keep, write) an iterate solved in z; False when exact verification rejects it."""
         it = self.scaling.iterate_to_x(it_z)
         if it.V is not None:
             it.int_V = float(it.V.integral_box(self.problem.domain))
@@ -59,7 +60,7 @@ class _Keeper:
         t = time.perf_counter()
         prev = self.encoded[-1] if self.encoded else None
         js = iterate_to_json(it)
-        checks = verify_iterate(self.pd, js, prev)
+        checks = check_iterate(self.pd, js, prev)
         if any(c.id == "C3" and not c.ok for c in checks):
             # V <= V_prev could not be proven exactly (a difference at the solver's resolution):
             # drop that claim rather than write a certificate we cannot back
@@ -70,9 +71,10 @@ class _Keeper:
         self.verify_seconds += time.perf_counter() - t
         bad = [c for c in checks if not c.ok]
         if bad:
-            raise VerificationFailure(
-                f"iterate {it.index}: certificate {bad[0].id} ({bad[0].name}) fails exact verification: {bad[0].detail}"
-            )
+            # never write a certificate we cannot back: the synthesis treats this as a failed step
+            self.rejections.append(f"iterate {it.index}: a candidate's {bad[0].id} ({bad[0].name}) failed exact "
+                                   f"verification ({bad[0].detail}); not kept")
+            return False
         js["verification"] = {c.name: {"tier": c.tier, "margin": c.margin} for c in checks}
         self.iterates.append(it)
         self.encoded.append(js)
@@ -80,8 +82,9 @@ class _Keeper:
         if self.progress is not None:
             self.progress({
                 "iteration": it.index, "int_V": it.int_V, "delta": it.delta, "intervention": it.intervention,
-                "safe_area": it.safe_area, "time": sum(it.times.values()),
+                "safe_area": it.safe_area, "time": sum(it.times.values()), "notes": list(it.notes),
             })
+        return True
 
     def write(self, res: SynthesisResult) -> dict[str, Any]:
         data = result_to_json(self.problem, res, self.encoded)
@@ -96,11 +99,10 @@ def solve(problem: Problem, out_dir: str | Path, progress: Progress | None = Non
     scaling = Scaling.for_problem(problem)
     keeper = _Keeper(problem, problem_data_of(problem), path, scaling, progress)
     solved = problem if scaling.identity else scaling.problem_to_z(problem)
-    try:
-        res = Synthesis(solved).run(on_iterate=keeper)
-    except VerificationFailure as exc:
-        res = SynthesisResult([], "failed", str(exc))
-    res = dataclasses.replace(res, iterates=list(keeper.iterates))
+    synth = Synthesis(solved)
+    res = synth.run(accept=keeper)
+    res = dataclasses.replace(res, iterates=list(keeper.iterates), notes=list(res.notes) + keeper.rejections,
+                              stats=dict(synth.B.stats, verify=round(keeper.verify_seconds, 4)))
     if not scaling.identity:
         res.notes.append(f"solved in scaled states z = x / d with d = {list(scaling.d)} (powers of two: exact)")
     data = keeper.write(res)
@@ -109,6 +111,4 @@ def solve(problem: Problem, out_dir: str | Path, progress: Progress | None = Non
 
 def problem_data_of(problem: Problem) -> ProblemData:
     """The verifier's view of the problem, taken through the same JSON encoding as the file."""
-    from .result import problem_to_json
-
     return problem_data(problem_to_json(problem))

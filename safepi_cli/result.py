@@ -133,6 +133,9 @@ def result_to_json(P: Problem, res: SynthesisResult, encoded: list[dict[str, Any
         "notes": list(res.notes),
         "iterates": encoded if encoded is not None else [iterate_to_json(it) for it in res.iterates],
     }
+    if res.stats:
+        # every SOS program of the run, kept or not (seconds; not part of the reproducible numbers)
+        out["timing"] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in res.stats.items()}
     fin = res.final
     out["final"] = None if fin is None else {
         "index": fin.index,
@@ -163,11 +166,14 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
 def read_result(path: str | Path) -> dict[str, Any]:
     """Read a result file; raises :class:`InputError` when it is not a safepi result."""
     p = Path(path)
+    def no_constant(name: str) -> Any:
+        raise ValueError(f"non-finite number {name} is not allowed")
+
     try:
-        data = json.loads(p.read_text(encoding="utf-8"))
+        data = json.loads(p.read_text(encoding="utf-8"), parse_constant=no_constant)
     except OSError as exc:
         raise InputError(f"{p}: cannot read: {exc.strerror}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
         raise InputError(f"{p}: not valid JSON: {exc}") from None
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
         raise InputError(f"{p}: schema: expected {SCHEMA!r}, got {data.get('schema') if isinstance(data, dict) else None!r}")

@@ -85,7 +85,7 @@ class Scaling:
             initial_set=sset(P.initial_set),
             initial_policy=None if P.initial_policy is None else [self.to_z(u) for u in P.initial_policy],
             domain=[(a / v, b / v) for (a, b), v in zip(P.domain, self.d)],
-            c1_weights=tuple(v * v for v in self.d),
+            state_scale=self.d,
         )
 
     # ------------------------------------------------------------ iterate → x

@@ -315,7 +315,7 @@ class _SOSConstraint:
     poly: AffinePoly
     basis: np.ndarray
     block: int | None
-    margin: float
+    margin: np.ndarray  # the margin matrix added to the PSD variable (diagonal)
 
 
 # ---------------------------------------------------------------- the program
@@ -330,7 +330,7 @@ class SOSProgram:
         The indeterminates.
     """
 
-    def __init__(self, names: tuple[str, ...] | list[str]) -> None:
+    def __init__(self, names: tuple[str, ...] | list[str], margin_metric: tuple[float, ...] | None = None) -> None:
         import cvxpy as cp
 
         self._cp = cp
@@ -342,6 +342,8 @@ class SOSProgram:
         self._extra: list[Any] = []
         self._objective: Any = None
         self._t0 = time.perf_counter()
+        self._formulate_time: float | None = None
+        self._metric = None if margin_metric is None else np.asarray(margin_metric, dtype=float)
 
     # -------------------------------------------------------- variables
     def _block(self, var: Any) -> int:
@@ -370,20 +372,31 @@ class SOSProgram:
         k = self._block(self._cp.Variable(1, name=name or None, nonneg=nonneg))
         return AffinePoly(self.names, np.zeros((1, len(self.names)), dtype=np.int64), np.zeros(1), {k: sp.identity(1, format="csr")})
 
+    def margin_diagonal(self, basis: np.ndarray) -> np.ndarray:
+        """Weights w of a margin ``Q >= margin * diag(w)``: 1, or ``prod_j d_j^(2 e_j)`` with a margin metric d.
+
+        With the states scaled as ``x = D z`` the metric ``d`` makes the margin ``margin * |m(x)|^2`` in the
+        original coordinates, so scaling changes the conditioning but not the bias a margin introduces.
+        """
+        if self._metric is None:
+            return np.ones(basis.shape[0])
+        return np.prod(self._metric[None, :] ** (2 * basis), axis=1)
+
     def new_sos(self, basis: np.ndarray, name: str, margin: float = 0.0) -> AffinePoly:
-        """An SOS polynomial ``m' Q m`` (``Q >= margin * I``) on the given basis, e.g. an S-procedure multiplier."""
+        """An SOS polynomial ``m' Q m`` (``Q >= margin * diag(w)``) on the given basis, e.g. an S-procedure multiplier."""
         basis = np.asarray(basis, dtype=np.int64).reshape(-1, len(self.names))
         basis = basis[graded_order(basis)]
         k = basis.shape[0]
         blk = self._block(self._cp.Variable((k, k), PSD=True, name=name))
         mons, A = gram_map(basis)
-        self._multipliers[name] = (blk, basis, margin)
-        const = margin * (A @ np.eye(k).reshape(-1, order="F"))
+        M = margin * np.diag(self.margin_diagonal(basis))
+        self._multipliers[name] = (blk, basis, M)
+        const = A @ M.reshape(-1, order="F")
         return AffinePoly(self.names, mons, const, {blk: A})
 
     # -------------------------------------------------------- constraints
     def add_sos(self, p: AffinePoly | Poly, name: str, margin: float = 0.0) -> np.ndarray:
-        """Constrain ``p`` to be SOS, with Gram matrix ``Q >= margin * I``. Returns the basis."""
+        """Constrain ``p`` to be SOS, with Gram matrix ``Q >= margin * diag(w)``. Returns the basis."""
         cp = self._cp
         p = _lift(p, self.names)
         mask = p.support_mask()
@@ -391,7 +404,7 @@ class SOSProgram:
         k = basis.shape[0]
         if k == 0:
             self._eqs.append((name, p))
-            self._sos.append(_SOSConstraint(name, p, basis, None, margin))
+            self._sos.append(_SOSConstraint(name, p, basis, None, np.zeros((0, 0))))
             return basis
         mons, A = gram_map(basis)
         # union of the Gram monomials and the support of p: rows of p outside the Gram
@@ -404,14 +417,15 @@ class SOSProgram:
         AQ = (E1 @ A).tocsr()
         blk = self._block(cp.Variable((k, k), PSD=True, name=name))
         lhs = AQ @ cp.vec(self._vars[blk], order="F")
-        rhs_const = E2 @ p.const - margin * (AQ @ np.eye(k).reshape(-1, order="F"))
+        margin_matrix = margin * np.diag(self.margin_diagonal(basis))
+        rhs_const = E2 @ p.const - AQ @ margin_matrix.reshape(-1, order="F")
         rhs: Any = rhs_const
         for kk, M in p.lin.items():
             var = self._vars[kk]
             v = cp.vec(var, order="F") if len(var.shape) == 2 else var
             rhs = rhs + (E2 @ M) @ v
         self._extra.append(lhs == rhs)
-        self._sos.append(_SOSConstraint(name, p, basis, blk, margin))
+        self._sos.append(_SOSConstraint(name, p, basis, blk, margin_matrix))
         return basis
 
     def add_equality(self, p: AffinePoly, name: str = "") -> None:
@@ -444,7 +458,9 @@ class SOSProgram:
                 cons.append((vec if p.lin else cp.Constant(vec)) == 0)
         obj = cp.Minimize(self._objective if self._objective is not None else 0)
         prob = cp.Problem(obj, cons)
-        formulate = time.perf_counter() - self._t0
+        if self._formulate_time is None:  # a re-solve (e.g. a fallback solver) does not formulate again
+            self._formulate_time = time.perf_counter() - self._t0
+        formulate = self._formulate_time
         name = solver.upper()
         res = SOSResult(status="solver_crash", solver=solver.lower(), formulate_time=formulate)
         t1 = time.perf_counter()
@@ -480,13 +496,13 @@ class SOSProgram:
                 continue
             k = c.basis.shape[0]
             Q = res.values[c.block].reshape(k, k, order="F")
-            Q = 0.5 * (Q + Q.T) + c.margin * np.eye(k)
-            res.grams[c.name] = _gram_record(c.name, c.basis, Q, res.value(c.poly), c.margin)
-        for mname, (blk, basis, margin) in self._multipliers.items():
+            Q = 0.5 * (Q + Q.T) + c.margin
+            res.grams[c.name] = _gram_record(c.name, c.basis, Q, res.value(c.poly), float(np.diag(c.margin).min()))
+        for mname, (blk, basis, M) in self._multipliers.items():
             k = basis.shape[0]
             Q = res.values[blk].reshape(k, k, order="F")
-            Q = 0.5 * (Q + Q.T) + margin * np.eye(k)
-            res.grams[mname] = _gram_record(mname, basis, Q, None, margin)
+            Q = 0.5 * (Q + Q.T) + M
+            res.grams[mname] = _gram_record(mname, basis, Q, None, float(np.diag(M).min()) if k else 0.0)
         return res
 
 

@@ -102,7 +102,11 @@ class Problem:
     path: str = ""
     sha256: str = ""
     raw: dict[str, Any] = field(default_factory=dict)
-    c1_weights: tuple[float, ...] | None = None  # C1 is V - eps_V sum_i w_i x_i^2 (set by scaling)
+    state_scale: tuple[float, ...] | None = None  # set by scaling: these states are z = x / d
+
+    def c1_weights(self) -> tuple[float, ...] | None:
+        """C1 is ``V - eps_V |x|^2`` in the original states: ``sum_i d_i^2 z_i^2`` in scaled ones."""
+        return None if self.state_scale is None else tuple(v * v for v in self.state_scale)
 
     @property
     def n(self) -> int:
@@ -387,8 +391,8 @@ class _Ctx:
             if k in d and d[k] <= 0:
                 raise self.err(f"options.{k}", "must be positive")
         for k in ("eps_V", "eps_h"):
-            if k in d and d[k] < 0:
-                raise self.err(f"options.{k}", "must be non-negative")
+            if k in d and d[k] <= 0:
+                raise self.err(f"options.{k}", "must be positive (C1 and C5 need a strict margin)")
         for k in ("max_iterations", "alternation_rounds", "barrier_rounds"):
             if k in d and d[k] < 0:
                 raise self.err(f"options.{k}", "must be non-negative")

@@ -25,6 +25,7 @@ from .sos import AffinePoly, SOSProgram, SOSResult
 from .spec import Problem
 
 Progress = Callable[[dict[str, Any]], None]
+Accept = Callable[["Iterate"], bool]
 
 
 @dataclass
@@ -56,6 +57,7 @@ class SynthesisResult:
     notes: list[str] = field(default_factory=list)
     initial_policy_source: str = "given"
     failure: InfeasibleError | None = None
+    stats: dict[str, float] = field(default_factory=dict)  # all SOS programs: count and seconds
 
     @property
     def final(self) -> Iterate | None:
@@ -95,7 +97,7 @@ def _half_basis(n: int, deg: int, vanish: bool = False) -> np.ndarray:
     return _mons(n, 1 if vanish and deg >= 2 else 0, deg // 2)
 
 
-def _clean(p: Poly, tol: float = 1e-9) -> Poly:
+def _clean(p: Poly, tol: float = 1e-12) -> Poly:
     """Drop coefficients that are float noise relative to the largest one."""
     return p.prune(tol, relative=True)
 
@@ -128,8 +130,13 @@ class _Builder:
         self.mult_deg = problem.degrees.multiplier
         self.settings = _solver_settings(self.o.solver)
         self.margin_scale = 1.0
+        self.stats: dict[str, float] = {"programs": 0, "formulate": 0.0, "compile": 0.0, "solve": 0.0}
 
     # ------------------------------------------------------------ pieces
+    def program(self) -> SOSProgram:
+        """A new SOS program; margins are measured in the problem's original coordinates."""
+        return SOSProgram(self.names, margin_metric=self.P.state_scale)
+
     def margin(self, p: AffinePoly, floor: float = 1.0) -> float:
         """Strictness of a Gram block, relative to the fixed part of its polynomial (at least ``floor``)."""
         return self.margin_scale * self.o.gram_margin * max(_scale(p), floor)
@@ -139,13 +146,25 @@ class _Builder:
         return min(d, self.mult_deg) if self.mult_deg is not None else d
 
     def solve(self, prog: SOSProgram) -> SOSResult:
-        res = prog.solve(self.o.solver, self.settings)
+        """Solve with the chosen solver; after a numerical failure retry once with SCS.
+
+        Every program's times are added to ``stats`` (kept or not), for honest benchmarks.
+        """
+        res = self._timed(prog.solve(self.o.solver, self.settings))
         if res.status in ("numerical_error", "solver_crash") and self.o.solver != "scs":
-            # retry once with SCS, and never accept a result the verifier rejects (checked by the caller)
-            res2 = prog.solve("scs", {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 20000})
+            # never accept a result the verifier rejects: that is checked by the caller
+            res2 = self._timed(prog.solve("scs", _solver_settings("scs") | {"max_iters": 20000}), resolve=True)
             if res2.ok:
-                res2.message = f"clarabel: {res.status}; solved by scs"
+                res2.message = f"{self.o.solver}: {res.status}; solved by scs"
                 return res2
+        return res
+
+    def _timed(self, res: SOSResult, resolve: bool = False) -> SOSResult:
+        st = self.stats
+        st["programs"] += 0 if resolve else 1
+        st["formulate"] += 0.0 if resolve else res.formulate_time
+        st["compile"] += res.compile_time
+        st["solve"] += res.solve_time
         return res
 
     def record(self, kind: str, name: str, claim: str, res: SOSResult, key: str, mults: dict[str, str],
@@ -388,7 +407,7 @@ class Synthesis:
     def z_step(self, h: Poly, F: list[Poly], g_free: bool = False, up: list[Poly] | None = None) -> _Step:
         """Fix h; find Z (and, for improvement step 2.1, u_safe minimizing int ||u_safe||_R^2) s.t. C4."""
         P, B = self.P, self.B
-        prog = SOSProgram(self.names)
+        prog = self.B.program()
         zdeg = B.z_degree(h.degree(), F if not g_free else self._F_with_safe_degree(F))
         Z = prog.new_poly(_mons(self.n, 0, zdeg), "Z")
         expr = B.c4_expr(h, F, Z)
@@ -436,7 +455,7 @@ class Synthesis:
         """Fix u and Z; find h with h(0) = 1 enlarging {h >= 0} subject to C4, C5 (and C6 when ``contain``)."""
         B = self.B
         dh = self.deg.barrier
-        prog = SOSProgram(self.names)
+        prog = self.B.program()
         h = prog.new_poly(_mons(self.n, 0, dh), "h")
         cp = prog._cp
         hv = prog.variable_vector(h)
@@ -491,7 +510,7 @@ class Synthesis:
     @robust
     def fixed_barrier_records(self, h: Poly) -> _Step:
         """C5/C6 for a fixed h (used when the last accepted pair came from a Z step)."""
-        prog = SOSProgram(self.names)
+        prog = self.B.program()
         c5 = self.B.avoidance(prog, h, h.degree())
         c6 = self.B.containment(prog, h, h.degree())
         if not c5 and c6 is None:
@@ -525,7 +544,7 @@ class Synthesis:
                 e[j] += 1
                 W = W + Poly(self.names, np.array([e]), np.array([Pl[i, j]]))
         # largest level c with W >= c on every unsafe set (one SOS program)
-        prog = SOSProgram(self.names)
+        prog = self.B.program()
         c = prog.new_scalar("c", nonneg=True)
         for jset, S in enumerate(self.P.unsafe):
             expr = AffinePoly.from_poly(W) - c
@@ -640,9 +659,9 @@ class Synthesis:
         """E(u, h): min int_Omega V (+ K_delta delta^2) s.t. C1, C2 (on {h >= 0}), C3."""
         P, B, o = self.P, self.B, self.o
         F = B.closed_loop(u)
-        prog = SOSProgram(self.names)
+        prog = self.B.program()
         V = prog.new_poly(_mons(self.n, 2, self.value_degree(F, u)), "V")
-        e1 = V - _sq_norm(self.names, P.c1_weights) * o.eps_V
+        e1 = V - _sq_norm(self.names, P.c1_weights()) * o.eps_V
         rest = AffinePoly.from_poly(-P.q - B.uRu(u))
         prog.add_sos(e1, "C1", B.margin(rest, floor=0.0))
         e2 = -V.lie(F) + rest
@@ -768,120 +787,141 @@ class Synthesis:
         return out
 
     # ------------------------------------------------------------ Algorithm 1
-    def run(self, on_iterate: Callable[[Iterate], None] | None = None) -> SynthesisResult:
-        P, o = self.P, self.o
-        iterates: list[Iterate] = []
-        notes: list[str] = []
-        source = "given"
+    def run(self, accept: Accept | None = None) -> SynthesisResult:
+        """Algorithm 1: certify u0 (step 0), then improve and evaluate until int V stops improving.
 
-        def emit(it: Iterate) -> None:
-            if on_iterate is not None:
-                on_iterate(it)  # may raise (e.g. verification failure): the iterate is then not kept
-            iterates.append(it)
-            self.progress({
-                "iteration": it.index, "int_V": it.int_V, "delta": it.delta, "intervention": it.intervention,
-                "safe_area": it.safe_area, "time": sum(it.times.values()),
-            })
-
-        t0 = time.perf_counter()
-        u0 = P.initial_policy
-        if P.m == 0:
-            F = list(P.f)
-            if self.trivial:
-                h, Z, recs, bn = self.trivial_h(), Poly.zero(self.names), [], ["no unsafe sets: h = 1"]
-            else:
-                try:
-                    cands, bn = self.barrier(F, "the autonomous dynamics")
-                except InfeasibleError as exc:
-                    return SynthesisResult(iterates, "failed", str(exc), notes, "none", exc)
-                h, Z, recs = cands[-1]
-            it = Iterate(0, None, h, Z, None, 0.0, None, None, safe_set_size(h, P), recs, notes=bn,
-                         times={"total": time.perf_counter() - t0})
-            emit(it)
-            return SynthesisResult(iterates, "certified", "barrier certified for the autonomous system", notes)
+        ``accept(it)`` is asked about every iterate before it is kept (the pipeline verifies it
+        exactly); a rejected candidate counts as a failed step, and the algorithm falls back.
+        """
+        self._accept = accept or (lambda _it: True)
+        self._iterates: list[Iterate] = []
+        self._notes: list[str] = []
+        self._stop_reason = ""
+        if self.P.m == 0:
+            return self._autonomous()
+        u0, source = self.P.initial_policy, "given"
         if u0 is None:
-            u0 = lqr_policy(P)
-            source = "lqr"
-            notes.append("no initial_policy given: started from the LQR policy of the linearization")
-        F0 = P.closed_loop(u0)
+            u0, source = lqr_policy(self.P), "lqr"
+            self._notes.append("no initial_policy given: started from the LQR policy of the linearization")
+        failure = self._certify_initial(u0)
+        if failure is not None:
+            return self._result("failed", str(failure), source, failure)
+        message = f"stopped at max_iterations = {self.o.max_iterations}"
+        for i in range(1, self.o.max_iterations + 1):
+            prev = self._iterates[-1]
+            try:
+                it = self._iteration(i, prev)
+            except InfeasibleError as exc:
+                return self._result("failed", str(exc), source, exc)
+            if it is None:
+                message = f"converged after {i - 1} iterations ({self._stop_reason})"
+                break
+            if abs(prev.int_V - it.int_V) <= self.o.tolerance * abs(prev.int_V):
+                message = f"converged after {i} iterations (relative change of int V below {self.o.tolerance:g})"
+                break
+        if self._iterates[-1].delta > 0:
+            return self._result("no_cost_bound", message + f"; final delta = {self._iterates[-1].delta:.3g} > 0: "
+                                "no cost bound", source)
+        return self._result("certified", message, source)
+
+    def _result(self, status: str, message: str, source: str, failure: InfeasibleError | None = None) -> SynthesisResult:
+        return SynthesisResult(self._iterates, status, message, self._notes, source, failure)
+
+    def _emit(self, it: Iterate) -> bool:
+        """Keep an iterate if ``accept`` does (it is then reported as progress)."""
+        if not self._accept(it):
+            return False
+        self._iterates.append(it)
+        self.progress({
+            "iteration": it.index, "int_V": it.int_V, "delta": it.delta, "intervention": it.intervention,
+            "safe_area": it.safe_area, "time": sum(it.times.values()),
+        })
+        return True
+
+    def _autonomous(self) -> SynthesisResult:
+        """No inputs: only the barrier of the autonomous dynamics."""
+        t0 = time.perf_counter()
+        if self.trivial:
+            cands, notes = [(self.trivial_h(), Poly.zero(self.names), [])], ["no unsafe sets: h = 1"]
+        else:
+            try:
+                cands, notes = self.barrier(list(self.P.f), "the autonomous dynamics")
+            except InfeasibleError as exc:
+                return self._result("failed", str(exc), "none", exc)
+        for h, Z, recs in reversed(cands):
+            it = Iterate(0, None, h, Z, None, 0.0, None, None, safe_set_size(h, self.P), recs, notes=notes,
+                         times={"total": time.perf_counter() - t0})
+            if self._emit(it):
+                return self._result("certified", "barrier certified for the autonomous system", "none")
+        exc = InfeasibleError("no barrier candidate passed exact verification", condition="C4/C5/C6",
+                              suggestion="raise degrees.barrier")
+        return self._result("failed", str(exc), "none", exc)
+
+    def _certify_initial(self, u0: list[Poly]) -> InfeasibleError | None:
+        """Step 0: barrier B(u0), then evaluation E(u0, h0) on the largest set where delta = 0 works."""
+        t0 = time.perf_counter()
         try:
             if self.trivial:
                 bcands, bn = [(self.trivial_h(), Poly.zero(self.names), [])], ["no unsafe sets: h = 1, C2/C4 global"]
             else:
-                bcands, bn = self.barrier(F0, "u0")
+                bcands, bn = self.barrier(self.P.closed_loop(u0), "u0")
         except InfeasibleError as exc:
-            return SynthesisResult(iterates, "failed", str(exc), notes, source, exc)
-        # the largest certified safe set on which the evaluation holds with delta = 0
-        ev = None
-        for cand in reversed(bcands):
-            ev = self.evaluate(u0, cand[0], None, allow_delta=False)
-            if ev.ok:
-                break
-        if ev is None or not ev.ok:
-            cand = bcands[0]
-            ev = self.evaluate_with_fallback(u0, cand[0], None)
-        h, Z, brecs = cand
-        if not ev.ok:
-            exc = InfeasibleError(
-                f"C2 (performance) infeasible for the initial policy even with delta > 0 ({ev.status})",
-                condition="C2", suggestion="raise degrees.value (and the multiplier degree)",
-            )
-            return SynthesisResult(iterates, "failed", str(exc), notes, source, exc)
-        V = ev.values["V"]
-        it = Iterate(0, u0, h, Z, V, ev.values["delta"], self.int_box(V), None, safe_set_size(h, P),
-                     brecs + ev.records, None, bn + ev.values.get("notes", []),
-                     {"total": time.perf_counter() - t0})
-        emit(it)
-        status, message = "certified", "converged"
-        failure: InfeasibleError | None = None
-        for i in range(1, o.max_iterations + 1):
-            t1 = time.perf_counter()
-            cands = self.improve(V, h)
-            if not cands:
-                failure = InfeasibleError(
-                    f"iteration {i}: policy improvement infeasible (C4 with u_safe of degree {self.deg.safe_input}); "
-                    f"kept the {len(iterates)} certified iterate(s)",
-                    condition="C4", suggestion="raise degrees.safe_input or degrees.barrier")
-                break
-            chosen = None
-            ev = None
-            for cand in reversed(cands):
-                e = self.evaluate_monotone(cand[0], cand[2], V, allow_delta=False)
-                if e.ok:
-                    chosen, ev = cand, e
-                    break
-            if chosen is None:
-                chosen = cands[-1]
-                ev = self.evaluate_with_fallback(chosen[0], chosen[2], V)
-                if not ev.ok:
-                    failure = InfeasibleError(
-                        f"iteration {i}: policy evaluation infeasible even with delta > 0 ({ev.status}); "
-                        f"kept the {len(iterates)} certified iterate(s)",
-                        condition="C2", suggestion="raise degrees.value")
-                    break
-            u, us, hc, Zc, recs, inter = chosen
+            return exc
+        attempts = [(c, False) for c in reversed(bcands)] + [(bcands[0], True)]
+        status = "infeasible"
+        for (h, Z, brecs), relax in attempts:
+            ev = self.evaluate_with_fallback(u0, h, None) if relax else self.evaluate(u0, h, None, allow_delta=False)
+            status = ev.status
+            if not ev.ok:
+                continue
+            V = ev.values["V"]
+            it = Iterate(0, u0, h, Z, V, ev.values["delta"], self.int_box(V), None, safe_set_size(h, self.P),
+                         brecs + ev.records, None, bn + ev.values.get("notes", []), {"total": time.perf_counter() - t0})
+            if self._emit(it):
+                return None
+            status = "rejected by the exact verifier"
+        return InfeasibleError(f"C2 (performance) infeasible for the initial policy even with delta > 0 ({status})",
+                               condition="C2", suggestion="raise degrees.value (and the multiplier degree)")
+
+    def _iteration(self, i: int, prev: Iterate) -> Iterate | None:
+        """Steps 1-2 once: improvement candidates, then the evaluation of the first that certifies.
+
+        Returns the kept iterate, or None when the best certified candidate does not improve int V.
+        """
+        t1 = time.perf_counter()
+        V, h = prev.V, prev.h
+        cands = self.improve(V, h)
+        if not cands:
+            raise InfeasibleError(
+                f"iteration {i}: policy improvement infeasible (C4 with u_safe of degree {self.deg.safe_input}); "
+                f"kept the {len(self._iterates)} certified iterate(s)",
+                condition="C4", suggestion="raise degrees.safe_input or degrees.barrier")
+        # the largest safe set first with delta = 0; then delta > 0 on the last candidate
+        attempts = [(c, False) for c in reversed(cands)] + [(cands[-1], True)]
+        status = "infeasible"
+        for (u, us, hc, Zc, recs, inter), relax in attempts:
+            ev = self.evaluate_with_fallback(u, hc, V) if relax else self.evaluate_monotone(u, hc, V, allow_delta=False)
+            status = ev.status
+            if not ev.ok:
+                continue
             Vn = ev.values["V"]
             int_new = self.int_box(Vn)
-            int_old = iterates[-1].int_V
-            if int_old is not None and int_new > int_old and ev.values["delta"] <= iterates[-1].delta:
-                # no improvement (C3 had to be dropped and the bound got worse): keep the better iterate
-                message = f"converged after {i - 1} iterations (iteration {i} did not improve int V)"
-                break
-            it = Iterate(i, u, hc, Zc, Vn, ev.values["delta"], int_new, inter, safe_set_size(hc, P),
+            if int_new > prev.int_V and ev.values["delta"] <= prev.delta:
+                # no improvement (C3 had to be dropped and the bound got worse): keep prev
+                self._stop_reason = f"iteration {i} did not improve int V"
+                return None
+            if ev.values["delta"] > 0 and prev.delta == 0:
+                self._stop_reason = f"iteration {i} would need delta > 0: kept the last iterate with a cost bound"
+                return None
+            it = Iterate(i, u, hc, Zc, Vn, ev.values["delta"], int_new, inter, safe_set_size(hc, self.P),
                          recs + ev.records, us, ev.values.get("notes", []), {"total": time.perf_counter() - t1})
-            emit(it)
-            V, h = Vn, hc
-            if int_old is not None and abs(int_old - int_new) <= o.tolerance * abs(int_old):
-                message = f"converged after {i} iterations (relative change of int V below {o.tolerance:g})"
-                break
-        else:
-            message = f"stopped at max_iterations = {o.max_iterations}"
-        if failure is not None:
-            return SynthesisResult(iterates, "failed", str(failure), notes, source, failure)
-        if iterates[-1].delta > 0:
-            status = "no_cost_bound"
-            message += f"; final delta = {iterates[-1].delta:.3g} > 0: no cost bound"
-        return SynthesisResult(iterates, status, message, notes, source)
+            if self._emit(it):
+                return it
+            status = "rejected by the exact verifier"
+        raise InfeasibleError(
+            f"iteration {i}: policy evaluation failed even with delta > 0 ({status}); "
+            f"kept the {len(self._iterates)} certified iterate(s)",
+            condition="C2", suggestion="raise degrees.value")
 
 
 def lqr_policy(problem: Problem) -> list[Poly]:

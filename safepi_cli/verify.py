@@ -249,6 +249,8 @@ def problem_data(d: dict[str, Any]) -> ProblemData:
 def _gram_json(d: dict[str, Any], names: tuple[str, ...], where: str) -> GramRecord:
     try:
         basis = np.array(d["basis"], dtype=np.int64).reshape(-1, len(names))
+        if basis.size and basis.min() < 0:
+            raise ValueError("negative exponent")
         gram = np.array(d["gram"], dtype=float).reshape(basis.shape[0], basis.shape[0])
     except (KeyError, TypeError, ValueError):
         raise InputError(f"{where}: malformed basis/gram") from None
@@ -277,14 +279,11 @@ def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | N
     policy_json = it.get("policy")
     policy = None if policy_json is None else [poly_from_json(p, names, f"{where}.policy").exact() for p in policy_json]
 
-    class _PD:  # adapter for closed_loop_context
-        n, m, f, g, R = pd.n, pd.m, pd.f, pd.g, pd.R
-
-    F, uRu = closed_loop_context(_PD, policy, exact=True)
+    F, uRu = closed_loop_context(pd, policy, exact=True)
     ctx = Context(
         names=names, F=F, q=pd.q.exact() if pd.q is not None else None, uRu=uRu, V=poly("V"),
         V_prev=poly("V", prev) if prev is not None else None, h=poly("h"),
-        delta=Fraction(float(it.get("delta", 0.0))),
+        delta=_rational(it.get("delta", 0.0), f"{where}.delta"),
         unsafe=[[p.exact() for p in S] for S in pd.unsafe], initial=[p.exact() for p in pd.initial],
     )
     out = []
@@ -295,13 +294,17 @@ def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | N
             out.append(CertCheck(idx, rec.kind, rec.name, rec.claim, "failed", 0.0, "unknown certificate kind"))
             continue
         local = Context(**ctx.__dict__)
-        local.eps_V = Fraction(float(rec.data.get("eps_V", 0.0)))
-        local.eps_h = Fraction(float(rec.data.get("eps_h", 0.0)))
+        local.eps_V = _rational(rec.data.get("eps_V", 0.0), f"{where}.{rec.name}.eps_V")
+        local.eps_h = _rational(rec.data.get("eps_h", 0.0), f"{where}.{rec.name}.eps_h")
+        why = _claim_shape(rec, local, pd, ctx)
+        if why:
+            out.append(CertCheck(idx, rec.kind, rec.name, rec.claim, "failed", 0.0, why))
+            continue
         if rec.kind == "C4":
             z = rec.data.get("Z")
             local.Z = poly_from_json(z, names, f"{where}.C4.Z").exact() if z else Poly.zero(names, True)
         if rec.kind == "C2":
-            local.delta = Fraction(float(rec.data.get("delta", it.get("delta", 0.0))))
+            local.delta = _rational(rec.data.get("delta", it.get("delta", 0.0)), f"{where}.C2.delta")
             if local.delta != ctx.delta:
                 out.append(CertCheck(idx, "C2", rec.name, rec.claim, "failed", 0.0, "delta differs from the iterate's"))
                 continue
@@ -324,6 +327,33 @@ def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | N
     return out
 
 
+def _rational(x: Any, where: str) -> Fraction:
+    """A stored number as an exact rational; non-finite or non-numeric values are a malformed file."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x):
+        raise InputError(f"{where}: expected a finite number, got {x!r}")
+    return Fraction(x)
+
+
+def _claim_shape(rec: CertRecord, local: Context, pd: ProblemData, ctx: Context) -> str:
+    """Why a certificate cannot prove what its kind claims, whatever its Gram matrix ('' when fine)."""
+    if rec.kind == "C1":
+        if not local.eps_V > 0:
+            return f"eps_V = {float(local.eps_V):g} is not positive: C1 would not prove V positive definite"
+        if ctx.V is not None and ctx.V.coefficient([0] * len(pd.names)) != 0:
+            return "V(0) != 0"
+    if rec.kind == "C5":
+        j = rec.data.get("set")
+        if isinstance(j, bool) or not isinstance(j, int) or not 0 <= j < len(pd.unsafe):
+            return f"unsafe-set index {j!r} is not one of the problem's sets"
+        if rec.name != f"C5_{j}":
+            return f"certificate {rec.name} is about unsafe set {j}: names and sets must agree"
+        if not local.eps_h > 0:
+            return f"eps_h = {float(local.eps_h):g} is not positive: h < 0 on the unsafe set would not follow"
+    if rec.kind == "C3" and ctx.V_prev is None:
+        return "C3 needs a previous iterate's V"
+    return ""
+
+
 def _missing(kind: str, ctx: Context) -> str:
     need = {"C1": ["V"], "C2": ["V", "F", "q", "uRu"], "C3": ["V", "V_prev"], "C4": ["h", "F"], "C5": ["h"], "C6": ["h"]}
     for attr in need.get(kind, []):
@@ -340,6 +370,10 @@ def statements(pd: ProblemData, it: dict[str, Any], checks: list[CertCheck],
     """
     ok = {c.id for c in checks if c.ok} - {c.id for c in checks if not c.ok}
     ids = {c.id for c in checks}
+
+    def localized(kind: str) -> bool:  # C2/C3 carry an S-procedure multiplier of h: they hold on {h >= 0} only
+        return any(c.get("id") == kind and c.get("multipliers") for c in it.get("certificates", []))
+
     idx = it.get("index")
     who = f"iterate {idx}" if idx is not None else "claim"
     out = []
@@ -369,13 +403,14 @@ def statements(pd: ProblemData, it: dict[str, Any], checks: list[CertCheck],
     if it.get("V") is not None:
         if delta > 0 and "C2" in ids:
             out.append(f"{who}: delta = {delta:.3g} > 0: no cost bound (only dV/dt <= -r + delta on the safe set)")
-        elif {"C1", "C2"} <= ok and (not pd.unsafe or "C4" in ok):
-            where = "in the safe set {h >= 0}" if pd.unsafe else "in R^n"
+        elif {"C1", "C2"} <= ok and (not localized("C2") or "C4" in ok):
+            where = "in the safe set {h >= 0}" if localized("C2") else "in R^n"
             out.append(f"{who}: J(x0) <= V(x0) for all x0 {where} (V > 0 is an upper bound on the cost of the policy)")
         else:
-            out.append(f"{who}: NOT proven: the cost bound J(x0) <= V(x0) (needs C1, C2 and C4)")
+            out.append(f"{who}: NOT proven: the cost bound J(x0) <= V(x0) (needs C1, C2 and, on a safe set, C4)")
     if "C3" in ok:
-        out.append(f"{who}: V <= V_prev (improvement over the previous iterate)")
+        where = " on {h >= 0}" if localized("C3") else ""
+        out.append(f"{who}: V <= V_prev{where} (improvement over the previous iterate)")
     return out
 
 
@@ -432,7 +467,34 @@ def required_certificates(pd: ProblemData, it: dict[str, Any]) -> list[str]:
             need.append("C6")
     if it.get("V") is not None:
         need += ["C1", "C2"]
+        localized = any(c.get("id") == "C2" and c.get("multipliers") for c in it.get("certificates", []))
+        if localized and "C4" not in need:
+            need.append("C4")  # a cost bound on {h >= 0} needs that set to be invariant
     return need
+
+
+def check_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | None,
+                  tier: str = "exact") -> list[CertCheck]:
+    """All checks of one iterate: its certificates, and a failed check for each one it must carry but lacks.
+
+    This is what `safepi solve` runs before it keeps an iterate and what `safepi verify` runs on the file.
+
+    Raises
+    ------
+    InputError
+        When the iterate is structurally malformed.
+    """
+    try:
+        checks = verify_iterate(pd, it, prev, tier)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        raise InputError(f"result file: malformed iterate: {type(exc).__name__}: {exc}") from None
+    names = {c.name for c in checks}
+    idx = int(it.get("index", -1))
+    for need in required_certificates(pd, it):
+        if need not in names:
+            checks.append(CertCheck(idx, need.split("_")[0], need, "", "failed", 0.0,
+                                    f"certificate {need} is missing from the iterate"))
+    return checks
 
 
 def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "exact", falsify: int = 0,
@@ -468,19 +530,10 @@ def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "e
     chosen = range(len(its))
     if final_only and its:
         chosen = range(len(its) - 1, len(its))
-    try:
-        for i in chosen:
-            checks = verify_iterate(pd, its[i], its[i - 1] if i > 0 else None, tier)
-            names = {c.name for c in checks}
-            idx = int(its[i].get("index", i))
-            for need in required_certificates(pd, its[i]):
-                if need not in names:
-                    checks.append(CertCheck(idx, need.split("_")[0], need, "", "failed", 0.0,
-                                            f"certificate {need} is missing from the iterate"))
-            rep.checks += checks
-            rep.statements += statements(pd, its[i], checks, unsafe_texts(data))
-    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
-        raise InputError(f"result file: malformed iterate: {type(exc).__name__}: {exc}") from None
+    for i in chosen:
+        checks = check_iterate(pd, its[i], its[i - 1] if i > 0 else None, tier)
+        rep.checks += checks
+        rep.statements += statements(pd, its[i], checks, unsafe_texts(data))
     if falsify > 0 and its:
         ces, summ = falsify_result(data, falsify, seed, final_only)
         rep.counterexamples += ces

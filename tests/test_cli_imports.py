@@ -6,13 +6,13 @@ import subprocess
 import sys
 
 
-def test_cli_does_not_import_cvxpy_or_casadi() -> None:
-    code = "import safepi_cli.cli, sys; print('cvxpy' in sys.modules, 'casadi' in sys.modules)"
+def test_cli_does_not_import_the_solver_stack() -> None:
+    code = "import safepi_cli.cli, sys; print('cvxpy' in sys.modules, 'casadi' in sys.modules, 'matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
-    assert out.stdout.split() == ["False", "False"]
+    assert out.stdout.split() == ["False", "False", "False"]
 
 
-def test_help_does_not_import_cvxpy_or_casadi() -> None:
+def test_help_does_not_import_the_solver_stack() -> None:
     code = (
         "import sys\n"
         "from safepi_cli.cli import app\n"
@@ -20,8 +20,8 @@ def test_help_does_not_import_cvxpy_or_casadi() -> None:
         "    app(['--help'])\n"
         "except SystemExit:\n"
         "    pass\n"
-        "print('MODS', 'cvxpy' in sys.modules, 'casadi' in sys.modules)\n"
+        "print('MODS', 'cvxpy' in sys.modules, 'casadi' in sys.modules, 'matplotlib' in sys.modules)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     line = [ln for ln in out.stdout.splitlines() if ln.startswith("MODS")]
-    assert line == ["MODS False False"], out.stdout + out.stderr
+    assert line == ["MODS False False False"], out.stdout + out.stderr

@@ -92,6 +92,8 @@ def example1(tmp_path_factory: pytest.TempPathFactory):
 
 
 def test_example1_certified(example1) -> None:
+    from safepi_cli.verify import verify_result
+
     res, path = example1
     assert res.exit_code == 0, res.output
     data = json.loads(path.read_text())
@@ -109,6 +111,8 @@ def test_example1_certified(example1) -> None:
         assert all(v["tier"] == "exact" for v in it["verification"].values())
     assert data["final"]["index"] == its[-1]["index"]
     assert len(data["final"]["policy"]) == 2
+    rep = verify_result(data)  # the written file, independently of what solve recorded
+    assert rep.ok and all(c.tier == "exact" for c in rep.checks)
 
 
 def test_example1_deterministic(example1, tmp_path: Path) -> None:
@@ -158,3 +162,23 @@ def test_missing_file_exit_2(tmp_path: Path) -> None:
     r = CliRunner().invoke(app, ["solve", str(tmp_path / "nope.yaml"), "--quiet"])
     assert r.exit_code == 2
     assert "nope.yaml" in r.output
+
+
+def test_scaled_states_give_the_same_certified_answer(tmp_path: Path) -> None:
+    """An unbalanced domain is solved in z = x / d (d = [1/8, 1]) and mapped back exactly: still the CARE."""
+    from safepi_cli.verify import verify_result
+
+    d = {
+        "states": ["x1", "x2"], "inputs": ["u"], "dynamics": {"x1": "x2", "x2": "2*x1 - x2 + u"},
+        "cost": {"q": "x1**2 + x2**2", "R": 1}, "initial_policy": {"u": "-6*x1 - 3*x2"},
+        "domain": [[-1, 1], [-8, 8]], "degrees": {"value": 2}, "options": {"tolerance": 1e-9, "max_iterations": 8},
+    }
+    out = solve(parse_problem(d, "scaled", "scaled"), tmp_path)
+    assert out.result.status == "certified"
+    assert any("d = [0.125, 1.0]" in n for n in out.result.notes)
+    A = np.array([[0.0, 1.0], [2.0, -1.0]])
+    B = np.array([[0.0], [1.0]])
+    P_star = solve_continuous_are(A, B, np.eye(2), np.eye(1))
+    assert np.abs(quad_matrix(out.result.final.V) - P_star).max() <= 1e-6 * np.abs(P_star).max()
+    rep = verify_result(json.loads(out.path.read_text()))
+    assert rep.ok and all(c.tier == "exact" for c in rep.checks)

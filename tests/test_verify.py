@@ -265,3 +265,63 @@ def test_missing_file_and_malformed_iterate_exit_2(example1: tuple[Path, dict], 
     assert code == 2 and "error:" in out and "Traceback" not in out
     code, out = _cli(str(ROOT / "problems" / "example1.yaml"))
     assert code == 2 and "no 'claim:' section" in out
+
+
+# ---------------------------------------------------------------- tampering with what a certificate claims
+
+
+def _cert(d: dict, name: str) -> dict:
+    return next(c for c in _final(d)["certificates"] if c["name"] == name)
+
+
+def test_negative_eps_h_is_not_a_margin(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    """Projection could absorb any eps_h; a non-positive one must fail C5 instead of proving nothing."""
+    _, data = example1
+    d = copy.deepcopy(data)
+    _cert(d, "C5_1")["data"]["eps_h"] = -10.0
+    assert "C5" in _failed(_write(tmp_path, d))
+
+
+def test_negative_eps_V_is_not_positive_definite(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    _, data = example1
+    d = copy.deepcopy(data)
+    _cert(d, "C1")["data"]["eps_V"] = -100.0
+    assert "C1" in _failed(_write(tmp_path, d))
+
+
+def test_certificate_of_another_unsafe_set_does_not_count(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    """C5_1 replaced by a copy of C5_0's proof (about set 0) must not prove avoidance of set 1."""
+    _, data = example1
+    d = copy.deepcopy(data)
+    c0, c1 = _cert(d, "C5_0"), _cert(d, "C5_1")
+    for key in ("sos", "multipliers", "data"):
+        c1[key] = copy.deepcopy(c0[key])
+    assert "C5" in _failed(_write(tmp_path, d))
+    c1["data"]["set"] = -3  # and a wrapped negative index is not a set either
+    assert "C5" in _failed(_write(tmp_path, d))
+
+
+def test_localized_cost_bound_needs_invariance(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    """Dropping the unsafe sets and C4/C5/C6 leaves a C2 that holds on {h >= 0} only: not a global bound."""
+    _, data = example1
+    d = copy.deepcopy(data)
+    d["problem"]["unsafe"] = []
+    fin = _final(d)
+    fin["certificates"] = [c for c in fin["certificates"] if c["id"] in ("C1", "C2")]
+    code, out = _cli(str(_write(tmp_path, d)), "--final", "--json")
+    rep = json.loads(out)
+    assert code == 1
+    assert "C4" in {c["id"] for c in rep["checks"] if not c["ok"]}
+    assert not any("R^n" in s for s in rep["statements"])
+
+
+def test_non_finite_number_is_a_bad_file(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    path, _ = example1
+    text = path.read_text()
+    d = json.loads(text)
+    _final(d)["delta"] = 0.5
+    bad = json.dumps(d).replace('"delta": 0.5', '"delta": Infinity', 1)
+    p = tmp_path / "inf.json"
+    p.write_text(bad)
+    code, out = _cli(str(p))
+    assert code == 2 and "Infinity" in out and "Traceback" not in out

@@ -435,6 +435,8 @@ def run_batch(
                 p = futs[fut]
                 try:
                     row = fut.result()
+                except (KeyboardInterrupt, SystemExit):
+                    raise
                 except BaseException as exc:  # noqa: BLE001 - a worker died (e.g. a solver abort)
                     row = {"file": str(p), "problem": p.stem, "status": "crashed", "iterations": 0,
                            "message": f"worker process died: {type(exc).__name__}: {exc}", "times": {}, "expect": {}}

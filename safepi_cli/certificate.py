@@ -51,30 +51,26 @@ class CertRecord:
     data: dict[str, Any] = field(default_factory=dict)
     solver: dict[str, Any] = field(default_factory=dict)
 
-    def multiplier_poly(self, key: str, exact: bool) -> Poly:
-        g = self.multipliers[key]
-        Q = _exact_matrix(g.gram) if exact else g.gram
-        return gram_poly(g.basis, Q, self.names)
-
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(self.data["names"])
 
 
-def _exact_matrix(Q: np.ndarray) -> np.ndarray:
+def exact_matrix(Q: np.ndarray) -> np.ndarray:
+    """The symmetric part of a float matrix, in exact rationals (every float is a binary rational)."""
     from fractions import Fraction
 
-    out = np.empty(Q.shape, dtype=object)
+    F = np.empty(Q.shape, dtype=object)
     for idx, v in np.ndenumerate(Q):
-        out[idx] = Fraction(float(v))
-    return out
+        F[idx] = Fraction(float(v))
+    return (F + F.T) / 2
 
 
 def _mult(rec: CertRecord, key: str, exact: bool, names: tuple[str, ...]) -> Poly:
     if key not in rec.multipliers:
         return Poly.zero(names, exact)
     g = rec.multipliers[key]
-    Q = _exact_matrix(g.gram) if exact else g.gram
+    Q = exact_matrix(g.gram) if exact else g.gram
     return gram_poly(g.basis, Q, names)
 
 

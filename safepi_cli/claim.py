@@ -28,7 +28,7 @@ from .certificate import CertRecord
 from .errors import InputError
 from .expr import parse_poly
 from .falsify import Counterexample, falsify, subject_from_parts
-from .poly import Poly, monomials_of_degree
+from .poly import Poly, linear_part, monomials_of_degree
 from .result import cert_to_json, poly_to_json
 from .sos import AffinePoly, SOSProgram
 from .spec import Problem
@@ -255,11 +255,4 @@ def check_claim(problem: Problem, falsify_n: int = 300, seed: int = 0, tier: str
 
 def closed_loop_eigenvalues(problem: Problem, policy: list[Poly]) -> np.ndarray:
     """Eigenvalues of the linearization of ``f + g u`` at the origin (a quick sanity check of a claim)."""
-    F = problem.closed_loop(policy)
-    A = np.zeros((problem.n, problem.n))
-    for i, Fi in enumerate(F):
-        for j in range(problem.n):
-            e = [0] * problem.n
-            e[j] = 1
-            A[i, j] = float(Fi.coefficient(e))
-    return np.linalg.eigvals(A)
+    return np.linalg.eigvals(linear_part(problem.closed_loop(policy)))

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .poly import quadratic_form
 from .result import iterate_to_json, problem_to_json, result_to_json, write_json_atomic
 from .scaling import Scaling
 from .spec import Problem
@@ -50,13 +51,8 @@ class _Keeper:
     def __call__(self, it_z: Iterate) -> bool:
         """Accept (verify, keep, write) an iterate solved in z; False when exact verification rejects it."""
         it = self.scaling.iterate_to_x(it_z)
-        if it.V is not None:
-            it.int_V = float(it.V.integral_box(self.problem.domain))
-        it.safe_area = safe_set_size(it.h, self.problem)
-        if it.u_safe is not None and not self.scaling.identity:
-            R, us = self.problem.R, it.u_safe
-            it.intervention = float(sum(R[a, b] * (us[a] * us[b]).integral_box(self.problem.domain)
-                                        for a in range(len(us)) for b in range(len(us)) if R[a, b] != 0))
+        if not self.scaling.identity:  # the synthesis measured these in z
+            self._measure_in_x(it)
         t = time.perf_counter()
         prev = self.encoded[-1] if self.encoded else None
         js = iterate_to_json(it)
@@ -85,6 +81,15 @@ class _Keeper:
                 "safe_area": it.safe_area, "time": sum(it.times.values()), "notes": list(it.notes),
             })
         return True
+
+    def _measure_in_x(self, it: Iterate) -> None:
+        """int V, the safe-set size and the intervention in the problem's coordinates."""
+        dom = self.problem.domain
+        if it.V is not None:
+            it.int_V = float(it.V.integral_box(dom))
+        it.safe_area = safe_set_size(it.h, self.problem)
+        if it.u_safe is not None:
+            it.intervention = float(quadratic_form(it.u_safe, self.problem.R).integral_box(dom))
 
     def write(self, res: SynthesisResult) -> dict[str, Any]:
         data = result_to_json(self.problem, res, self.encoded)

@@ -458,3 +458,15 @@ def quadratic_form(vec: Sequence[Poly], mat: np.ndarray | Sequence[Sequence[Numb
             if c != 0 and vec[a].nterms and vec[b].nterms:
                 acc = acc + (vec[a] * vec[b]) * c
     return acc
+
+
+def linear_part(polys: Sequence[Poly]) -> np.ndarray:
+    """The Jacobian at the origin of a vector of polynomials: ``A[i, j]`` = coefficient of ``x_j`` in ``polys[i]``."""
+    n = polys[0].nvars if polys else 0
+    A = np.zeros((len(polys), n))
+    for i, p in enumerate(polys):
+        lin = p.exps.sum(axis=1) == 1
+        for e, c in zip(p.exps[lin], p.coefs[lin]):
+            A[i, int(np.argmax(e))] = float(c)
+    return A
+

@@ -20,7 +20,7 @@ import numpy as np
 
 from .certificate import CertRecord, generators
 from .errors import InfeasibleError
-from .poly import Poly, lie_derivative, moment_vector, monomials_of_degree
+from .poly import Poly, lie_derivative, linear_part, moment_vector, monomials_of_degree, quadratic_form
 from .sos import AffinePoly, SOSProgram, SOSResult
 from .spec import Problem
 
@@ -181,12 +181,7 @@ class _Builder:
         return self.P.closed_loop(u) if u else list(self.P.f)
 
     def uRu(self, u: list[Poly]) -> Poly:
-        acc = Poly.zero(self.names)
-        for a in range(self.P.m):
-            for b in range(self.P.m):
-                if self.P.R[a, b] != 0:
-                    acc = acc + u[a] * u[b] * float(self.P.R[a, b])
-        return acc
+        return quadratic_form(u, self.P.R)
 
     # ------------------------------------------------------------ barrier pieces
     def c4_expr(self, h: Poly | AffinePoly, F: list[Poly], Z: Poly | AffinePoly) -> AffinePoly:
@@ -523,12 +518,7 @@ class Synthesis:
     # ------------------------------------------------------------ initial barrier
     def initial_barrier_guess(self, F: list[Poly]) -> list[Poly]:
         """Candidate h0: sublevel sets of the linearization's Lyapunov function that avoid the unsafe sets."""
-        A = np.zeros((self.n, self.n))
-        for i, Fi in enumerate(F):
-            for j in range(self.n):
-                e = [0] * self.n
-                e[j] = 1
-                A[i, j] = float(Fi.coefficient(e))
+        A = linear_part(F)
         from scipy.linalg import solve_continuous_lyapunov
 
         cands: list[Poly] = []
@@ -929,16 +919,9 @@ def lqr_policy(problem: Problem) -> list[Poly]:
     from scipy.linalg import solve_continuous_are
 
     n, m = problem.n, problem.m
-    A = np.zeros((n, n))
-    Bm = np.zeros((n, m))
+    A = linear_part(problem.f)
     zero = np.zeros(n)
-    for i in range(n):
-        for j in range(n):
-            e = [0] * n
-            e[j] = 1
-            A[i, j] = float(problem.f[i].coefficient(e))
-        for j in range(m):
-            Bm[i, j] = float(problem.g[i][j].evaluate(zero))
+    Bm = np.array([[float(problem.g[i][j].evaluate(zero)) for j in range(m)] for i in range(n)]).reshape(n, m)
     Hq, _, _ = quadratic_part(problem.q)
     Qw = Hq + 1e-6 * np.eye(n)
     try:

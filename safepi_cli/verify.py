@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .certificate import KINDS, CertRecord, Context, closed_loop_context
+from .certificate import KINDS, CertRecord, Context, closed_loop_context, exact_matrix
 from .errors import InputError
 from .poly import Poly
 from .result import poly_from_json
@@ -92,9 +92,8 @@ class Report:
 
 
 def to_fraction_matrix(Q: Any) -> list[list[Fraction]]:
-    rows = [[Fraction(float(v)) for v in row] for row in Q]
-    k = len(rows)
-    return [[(rows[i][j] + rows[j][i]) / 2 for j in range(k)] for i in range(k)]
+    """The symmetric part of a stored Gram matrix as exact rationals (nested lists)."""
+    return exact_matrix(np.asarray(Q, dtype=float)).tolist()
 
 
 def ldl_min_pivot(A: list[list[Fraction]]) -> tuple[bool, Fraction]:

@@ -13,11 +13,11 @@ from pathlib import Path
 from typing import Any
 
 from .poly import quadratic_form
-from .result import iterate_to_json, problem_to_json, result_to_json, write_json_atomic
+from .result import ProblemData, iterate_to_json, problem_data, problem_to_json, result_to_json, write_json_atomic
 from .scaling import Scaling
 from .spec import Problem
 from .synthesis import Iterate, Progress, Synthesis, SynthesisResult, safe_set_size
-from .verify import ProblemData, check_iterate, problem_data
+from .verify import check_iterate
 
 
 @dataclass

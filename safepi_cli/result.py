@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,52 @@ def poly_from_json(d: Any, names: tuple[str, ...], where: str) -> Poly:
     if exps.shape[0] != c.shape[0] or (exps.size and exps.min() < 0) or not np.all(np.isfinite(c)):
         raise InputError(f"{where}: monomials and coefficients do not match")
     return Poly(names, exps, c)
+
+
+@dataclass
+class ProblemData:
+    """The problem section of a result file, decoded (what verify, simulate and plot work from)."""
+
+    names: tuple[str, ...]
+    inputs: tuple[str, ...]
+    f: list[Poly]
+    g: list[list[Poly]]
+    q: Poly | None
+    R: np.ndarray
+    unsafe: list[list[Poly]]
+    initial: list[Poly]
+    unsafe_text: list[str] = field(default_factory=list)
+    domain: np.ndarray | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    @property
+    def m(self) -> int:
+        return len(self.inputs)
+
+
+def problem_data(d: dict[str, Any]) -> ProblemData:
+    """Decode ``result["problem"]``; raises :class:`InputError` when it is malformed."""
+    try:
+        names = tuple(d["states"])
+        inputs = tuple(d.get("inputs", []))
+        f = [poly_from_json(p, names, f"problem.f[{i}]") for i, p in enumerate(d["f"])]
+        g = [[poly_from_json(p, names, f"problem.g[{i}][{j}]") for j, p in enumerate(row)] for i, row in enumerate(d["g"])]
+        q = poly_from_json(d["q"], names, "problem.q") if d.get("q") else None
+        R = np.array(d.get("R", []), dtype=float).reshape(len(inputs), len(inputs))
+        sets = d.get("unsafe") or []
+        unsafe = [[poly_from_json(p, names, f"problem.unsafe[{j}]") for p in S["polys"]] for j, S in enumerate(sets)]
+        unsafe_text = [" and ".join(map(str, S.get("text") or [])) for S in sets]
+        init = d.get("initial_set")
+        initial = [poly_from_json(p, names, "problem.initial_set") for p in init["polys"]] if init else []
+        domain = np.array(d["domain"], dtype=float).reshape(len(names), 2) if d.get("domain") is not None else None
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(f"problem section is malformed: {exc}") from None
+    if len(f) != len(names) or any(len(row) != len(inputs) for row in g) or len(g) != len(names):
+        raise InputError("problem section: f and g do not match the states and inputs")
+    return ProblemData(names, inputs, f, g, q, R, unsafe, initial, unsafe_text, domain)
 
 
 def gram_to_json(g: GramRecord) -> dict[str, Any]:

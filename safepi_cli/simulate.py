@@ -33,7 +33,7 @@ import numpy as np
 
 from .errors import InputError, SafepiError
 from .poly import Poly
-from .result import poly_from_json
+from .result import poly_from_json, problem_data
 
 CONTROLLERS = ("initial", "cbf_qp", "safe", "optimal")
 LABELS = {
@@ -136,23 +136,15 @@ def model_from_result(data: dict[str, Any]) -> ResultModel:
     SimulationError
         The result holds no certified iterate.
     """
-    try:
-        P = data["problem"]
-        names = tuple(P["states"])
-        inputs = tuple(P.get("inputs") or [])
-        f = [poly_from_json(p, names, f"problem.f[{i}]") for i, p in enumerate(P["f"])]
-        g = [[poly_from_json(p, names, f"problem.g[{i}][{j}]") for j, p in enumerate(row)]
-             for i, row in enumerate(P["g"])]
-        q = poly_from_json(P["q"], names, "problem.q") if P.get("q") else Poly.zero(names)
-        R = np.array(P.get("R") or [], dtype=float).reshape(len(inputs), len(inputs))
-        unsafe = [[poly_from_json(p, names, f"problem.unsafe[{j}]") for p in S["polys"]]
-                  for j, S in enumerate(P.get("unsafe") or [])]
-        unsafe_text = [" and ".join(S.get("text") or []) for S in P.get("unsafe") or []]
-        domain = np.array(P["domain"], dtype=float).reshape(len(names), 2)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"problem section is malformed: {exc}") from None
-    if len(f) != len(names) or len(g) != len(names) or any(len(row) != len(inputs) for row in g):
-        raise InputError("problem section: f and g do not match the states and inputs")
+    if not isinstance(data.get("problem"), dict):
+        raise InputError("result file: 'problem' must be a mapping")
+    P = data["problem"]
+    pd = problem_data(P)
+    names, inputs, f, g, R, unsafe, unsafe_text = pd.names, pd.inputs, pd.f, pd.g, pd.R, pd.unsafe, pd.unsafe_text
+    q = pd.q if pd.q is not None else Poly.zero(names)
+    if pd.domain is None:
+        raise InputError("problem section: domain is missing")
+    domain = pd.domain
     iterates = data.get("iterates") or []
     if not iterates:
         raise SimulationError("the result holds no certified iterate: nothing to simulate or plot")

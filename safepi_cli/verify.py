@@ -27,7 +27,7 @@ import numpy as np
 from .certificate import KINDS, CertRecord, Context, closed_loop_context, exact_matrix
 from .errors import InputError
 from .poly import Poly
-from .result import poly_from_json
+from .result import ProblemData, poly_from_json, problem_data
 from .sos import GramRecord, gram_poly
 
 EXACT_LIMIT = 60  # Gram blocks up to this size are checked in exact rational arithmetic
@@ -205,44 +205,6 @@ def prove_gram(p: Poly | None, basis: np.ndarray, gram: Any, tier: str = "exact"
 
 
 # ---------------------------------------------------------------- result file → checks
-
-
-@dataclass
-class ProblemData:
-    names: tuple[str, ...]
-    inputs: tuple[str, ...]
-    f: list[Poly]
-    g: list[list[Poly]]
-    q: Poly | None
-    R: np.ndarray
-    unsafe: list[list[Poly]]
-    initial: list[Poly]
-
-    @property
-    def n(self) -> int:
-        return len(self.names)
-
-    @property
-    def m(self) -> int:
-        return len(self.inputs)
-
-
-def problem_data(d: dict[str, Any]) -> ProblemData:
-    try:
-        names = tuple(d["states"])
-        inputs = tuple(d.get("inputs", []))
-        f = [poly_from_json(p, names, f"problem.f[{i}]") for i, p in enumerate(d["f"])]
-        g = [[poly_from_json(p, names, f"problem.g[{i}][{j}]") for j, p in enumerate(row)] for i, row in enumerate(d["g"])]
-        q = poly_from_json(d["q"], names, "problem.q") if d.get("q") else None
-        R = np.array(d.get("R", []), dtype=float).reshape(len(inputs), len(inputs))
-        unsafe = [[poly_from_json(p, names, f"problem.unsafe[{j}]") for p in S["polys"]] for j, S in enumerate(d["unsafe"])]
-        init = d.get("initial_set")
-        initial = [poly_from_json(p, names, "problem.initial_set") for p in init["polys"]] if init else []
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"problem section is malformed: {exc}") from None
-    if len(f) != len(names) or any(len(row) != len(inputs) for row in g) or len(g) != len(names):
-        raise InputError("problem section: f and g do not match the states and inputs")
-    return ProblemData(names, inputs, f, g, q, R, unsafe, initial)
 
 
 def _gram_json(d: dict[str, Any], names: tuple[str, ...], where: str) -> GramRecord:
@@ -424,7 +386,7 @@ def falsify_result(data: dict[str, Any], n: int, seed: int = 0, final_only: bool
     its = data.get("iterates", [])
     chosen = range(len(its) - 1, len(its)) if final_only and its else range(len(its))
     box = [tuple(map(float, b)) for b in data["problem"].get("domain") or [[-1, 1]] * pd.n]
-    texts = unsafe_texts(data)
+    texts = pd.unsafe_text
     horizon = float((data["problem"].get("simulate") or {}).get("horizon", 20.0))
     ces: list[str] = []
     summ: list[str] = []
@@ -449,11 +411,7 @@ def falsify_result(data: dict[str, Any], n: int, seed: int = 0, final_only: bool
 
 def unsafe_texts(data: dict[str, Any]) -> list[str]:
     """The unsafe sets as written in the problem file (one string per set)."""
-    out = []
-    for S in data.get("problem", {}).get("unsafe", []) or []:
-        t = S.get("text") if isinstance(S, dict) else None
-        out.append(" and ".join(map(str, t)) if t else "")
-    return out
+    return problem_data(data["problem"]).unsafe_text
 
 
 def required_certificates(pd: ProblemData, it: dict[str, Any]) -> list[str]:
@@ -532,7 +490,7 @@ def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "e
     for i in chosen:
         checks = check_iterate(pd, its[i], its[i - 1] if i > 0 else None, tier)
         rep.checks += checks
-        rep.statements += statements(pd, its[i], checks, unsafe_texts(data))
+        rep.statements += statements(pd, its[i], checks, pd.unsafe_text)
     if falsify > 0 and its:
         ces, summ = falsify_result(data, falsify, seed, final_only)
         rep.counterexamples += ces

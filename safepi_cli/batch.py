@@ -513,8 +513,8 @@ def write_summaries(res: BatchResult) -> None:
     for r in res.rows:
         lines.append("| " + " | ".join(c.replace("|", "/") for c in _cells(r)) + " |")
     lines += ["", "Sizes: safe set = area (2-D) / volume (3-D+) of {h >= 0} (exact for an ellipsoid, else Monte Carlo "
-              "in the view box; inf = unbounded). Times: formulate = formulate + compile of the SOS programs whose "
-              "certificates were kept, solve = their solver time, verify = exact verification (during solve and of "
+              "in the view box; inf = unbounded). Times: formulate = formulate + compile of every SOS program of the "
+              "run (kept or not), solve = their solver time, verify = exact verification (during solve and of "
               "the written file), wall = whole problem.", ""]
     lines.append("## Published numbers, failures and remarks")
     lines.append("")

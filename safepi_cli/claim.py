@@ -97,9 +97,9 @@ def _c5(problem: Problem, B: Any, h: Poly, j: int) -> tuple[CertRecord | None, s
     cname = f"C5_{j}"
     expr, mults = B.s_procedure(prog, -AffinePoly.from_poly(h) - t, S.polys, h.degree(), cname)
     prog.add_sos(expr, cname, B.margin(expr))
-    tv = prog.variable_vector(t)
-    prog.add_constraint(tv <= 1.0)
-    prog.minimize(-tv[0])
+    tv = prog.coef(t)
+    prog.add_le(tv - 1.0)
+    prog.minimize(-tv)
     res = B.solve(prog)
     if not res.ok:
         return None, f"SOS program {res.status}", None

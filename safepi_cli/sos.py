@@ -4,7 +4,9 @@ This module knows nothing of control.  A polynomial whose coefficients are affin
 in decision variables is an :class:`AffinePoly` (a constant vector plus one sparse
 matrix per decision block).  ``p is SOS`` becomes ONE PSD Gram block ``Q`` on a
 Newton-polytope-pruned monomial basis ``m`` and ONE vectorized sparse equality
-``A vec(Q) = coef(p)``.  cvxpy is imported lazily (it costs about a second).
+``A vec(Q) = coef(p)``.  The program is assembled into one sparse conic problem and handed
+to Clarabel directly (cvxpy's canonicalization cost ~40 ms per program, more than the solve on
+small SOS programs); SCS and MOSEK go through cvxpy, imported lazily.
 """
 
 from __future__ import annotations
@@ -318,59 +320,146 @@ class _SOSConstraint:
     margin: np.ndarray  # the margin matrix added to the PSD variable (diagonal)
 
 
-# ---------------------------------------------------------------- the program
+# ---------------------------------------------------------------- linear forms and the program
+
+
+@dataclass
+class LinForm:
+    """Rows ``const + sum_k lin_k @ vec(block_k)`` — affine functions of the decision variables.
+
+    The same representation as an :class:`AffinePoly`'s coefficients, without the monomials; the
+    program assembles all of them into one sparse conic problem (no modelling layer in between).
+    """
+
+    const: np.ndarray
+    lin: dict[int, sp.csr_matrix] = field(default_factory=dict)
+
+    __array_ufunc__ = None  # ``ndarray @ LinForm`` and ``float64 * LinForm`` defer to the methods below
+
+    @property
+    def rows(self) -> int:
+        return int(self.const.shape[0])
+
+    def __getitem__(self, idx: Any) -> LinForm:
+        rows = np.arange(self.rows)[idx]
+        rows = np.atleast_1d(rows)
+        return LinForm(self.const[rows], {k: M[rows] for k, M in self.lin.items()})
+
+    def __rmatmul__(self, W: Any) -> LinForm:
+        W = sp.csr_matrix(W) if sp.issparse(W) else sp.csr_matrix(np.atleast_2d(np.asarray(W, dtype=float)))
+        return LinForm(W @ self.const, {k: (W @ M).tocsr() for k, M in self.lin.items()})
+
+    def __mul__(self, c: float) -> LinForm:
+        return LinForm(self.const * float(c), {k: M * float(c) for k, M in self.lin.items()})
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, c: float) -> LinForm:
+        return self * (1.0 / float(c))
+
+    def __neg__(self) -> LinForm:
+        return self * -1.0
+
+    def __add__(self, other: LinForm | float | np.ndarray) -> LinForm:
+        if not isinstance(other, LinForm):
+            return LinForm(self.const + np.asarray(other, dtype=float), dict(self.lin))
+        lin = dict(self.lin)
+        for k, M in other.lin.items():
+            lin[k] = (lin[k] + M).tocsr() if k in lin else M
+        return LinForm(self.const + other.const, lin)
+
+    __radd__ = __add__
+
+    def __sub__(self, other: LinForm | float | np.ndarray) -> LinForm:
+        return self + (-other if isinstance(other, LinForm) else -np.asarray(other, dtype=float))
+
+    @staticmethod
+    def stack(forms: list[LinForm]) -> LinForm:
+        const = np.concatenate([f.const for f in forms])
+        lin: dict[int, sp.csr_matrix] = {}
+        for k in {k for f in forms for k in f.lin}:
+            ncol = next(f.lin[k].shape[1] for f in forms if k in f.lin)
+            parts = [f.lin[k] if k in f.lin else sp.csr_matrix((f.rows, ncol)) for f in forms]
+            lin[k] = sp.vstack(parts).tocsr()
+        return LinForm(const, lin)
+
+
+def _tri_index(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Upper-triangle (i <= j) entries in column-major order: Clarabel's PSDTriangleCone layout."""
+    cols = np.concatenate([np.full(j + 1, j) for j in range(k)]) if k else np.zeros(0, dtype=int)
+    rows = np.concatenate([np.arange(j + 1) for j in range(k)]) if k else np.zeros(0, dtype=int)
+    return rows, cols
+
+
+def _sym_map(k: int, off_diagonal: float) -> sp.csr_matrix:
+    """``vec(Q) = T t`` for a symmetric Q from its upper triangle t (column-major), off-diagonals times a factor."""
+    r, c = _tri_index(k)
+    t = np.arange(r.size)
+    off = r != c
+    rows = np.concatenate([r + c * k, (c + r * k)[off]])
+    cols = np.concatenate([t, t[off]])
+    vals = np.where(np.concatenate([off, off[off]]), off_diagonal, 1.0)
+    return sp.csr_matrix((vals, (rows, cols)), shape=(k * k, r.size))
+
+
+def _vec_to_tri(k: int) -> sp.csr_matrix:
+    """``vec(Q) = T t`` for a symmetric Q held as its upper triangle t."""
+    return _sym_map(k, 1.0)
 
 
 class SOSProgram:
     """An SOS program: polynomial decision variables, SOS and equality constraints, an objective.
 
+    Everything is kept as sparse linear maps (:class:`AffinePoly`, :class:`LinForm`) and assembled
+    at solve time into one conic problem ``min 1/2 x'Px + q'x  s.t.  A x + s = b, s in K`` —
+    handed to Clarabel directly, or through cvxpy for SCS and MOSEK.
+
     Parameters
     ----------
     names : sequence of str
         The indeterminates.
+    margin_metric : sequence of float, optional
+        State scale ``d`` (see :meth:`margin_diagonal`).
     """
 
     def __init__(self, names: tuple[str, ...] | list[str], margin_metric: tuple[float, ...] | None = None) -> None:
-        import cvxpy as cp
-
-        self._cp = cp
         self.names = tuple(names)
-        self._vars: list[Any] = []  # cvxpy variables, one per block
+        self._blocks: list[tuple[str, int]] = []  # ("vec", size) or ("psd", k)
         self._sos: list[_SOSConstraint] = []
-        self._multipliers: dict[str, tuple[int, np.ndarray, float]] = {}
-        self._eqs: list[tuple[str, AffinePoly]] = []
-        self._extra: list[Any] = []
-        self._objective: Any = None
+        self._multipliers: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
+        self._eqs: list[LinForm] = []
+        self._les: list[LinForm] = []
+        self._psd: list[list[list[LinForm]]] = []  # affine symmetric matrices constrained PSD
+        self._obj_lin: LinForm | None = None
+        self._obj_sq: list[LinForm] = []
         self._t0 = time.perf_counter()
         self._formulate_time: float | None = None
         self._metric = None if margin_metric is None else np.asarray(margin_metric, dtype=float)
 
     # -------------------------------------------------------- variables
-    def _block(self, var: Any) -> int:
-        self._vars.append(var)
-        return len(self._vars) - 1
+    def _block(self, kind: str, size: int) -> int:
+        self._blocks.append((kind, size))
+        return len(self._blocks) - 1
 
-    def variable_vector(self, p: AffinePoly) -> Any:
-        """cvxpy expression of the coefficient vector of ``p``."""
-        cp = self._cp
-        expr: Any = p.const
-        for k, M in p.lin.items():
-            var = self._vars[k]
-            v = cp.vec(var, order="F") if len(var.shape) == 2 else var
-            expr = expr + M @ v
-        return expr
+    def coef(self, p: AffinePoly) -> LinForm:
+        """The coefficient vector of ``p`` as a linear form (rows in ``p.exps`` order)."""
+        return LinForm(np.asarray(p.const, dtype=float), dict(p.lin))
 
     def new_poly(self, monomials: np.ndarray, name: str = "") -> AffinePoly:
         """A polynomial with free coefficients on the given monomials."""
         mons = np.asarray(monomials, dtype=np.int64).reshape(-1, len(self.names))
         mons = mons[graded_order(mons)]
-        k = self._block(self._cp.Variable(mons.shape[0], name=name or None))
+        k = self._block("vec", mons.shape[0])
         return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), {k: sp.identity(mons.shape[0], format="csr")})
 
     def new_scalar(self, name: str = "", nonneg: bool = False) -> AffinePoly:
         """A scalar decision variable as a constant polynomial."""
-        k = self._block(self._cp.Variable(1, name=name or None, nonneg=nonneg))
-        return AffinePoly(self.names, np.zeros((1, len(self.names)), dtype=np.int64), np.zeros(1), {k: sp.identity(1, format="csr")})
+        k = self._block("vec", 1)
+        p = AffinePoly(self.names, np.zeros((1, len(self.names)), dtype=np.int64), np.zeros(1),
+                       {k: sp.identity(1, format="csr")})
+        if nonneg:
+            self.add_le(-self.coef(p))
+        return p
 
     def margin_diagonal(self, basis: np.ndarray) -> np.ndarray:
         """Weights w of a margin ``Q >= margin * diag(w)``: 1, or ``prod_j d_j^(2 e_j)`` with a margin metric d.
@@ -387,7 +476,7 @@ class SOSProgram:
         basis = np.asarray(basis, dtype=np.int64).reshape(-1, len(self.names))
         basis = basis[graded_order(basis)]
         k = basis.shape[0]
-        blk = self._block(self._cp.Variable((k, k), PSD=True, name=name))
+        blk = self._block("psd", k)
         mons, A = gram_map(basis)
         M = margin * np.diag(self.margin_diagonal(basis))
         self._multipliers[name] = (blk, basis, M)
@@ -396,14 +485,16 @@ class SOSProgram:
 
     # -------------------------------------------------------- constraints
     def add_sos(self, p: AffinePoly | Poly, name: str, margin: float = 0.0) -> np.ndarray:
-        """Constrain ``p`` to be SOS, with Gram matrix ``Q >= margin * diag(w)``. Returns the basis."""
-        cp = self._cp
+        """Constrain ``p`` to be SOS, with Gram matrix ``Q >= margin * diag(w)``. Returns the basis.
+
+        One PSD block and ONE sparse equality ``A vec(S) - coef(p) = -A vec(margin * diag(w))``.
+        """
         p = _lift(p, self.names)
         mask = p.support_mask()
         basis = newton_basis(p.exps[mask], len(self.names))
         k = basis.shape[0]
         if k == 0:
-            self._eqs.append((name, p))
+            self._eqs.append(self.coef(p))
             self._sos.append(_SOSConstraint(name, p, basis, None, np.zeros((0, 0))))
             return basis
         mons, A = gram_map(basis)
@@ -413,83 +504,157 @@ class SOSProgram:
         uniq, inv = _unique_rows(allm, len(self.names))
         nm = mons.shape[0]
         E1 = sp.csr_matrix((np.ones(nm), (inv[:nm], np.arange(nm))), shape=(uniq.shape[0], nm))
-        E2 = sp.csr_matrix((np.ones(p.exps.shape[0]), (inv[nm:], np.arange(p.exps.shape[0]))), shape=(uniq.shape[0], p.exps.shape[0]))
+        E2 = sp.csr_matrix((np.ones(p.exps.shape[0]), (inv[nm:], np.arange(p.exps.shape[0]))),
+                           shape=(uniq.shape[0], p.exps.shape[0]))
         AQ = (E1 @ A).tocsr()
-        blk = self._block(cp.Variable((k, k), PSD=True, name=name))
-        lhs = AQ @ cp.vec(self._vars[blk], order="F")
+        blk = self._block("psd", k)
         margin_matrix = margin * np.diag(self.margin_diagonal(basis))
-        rhs_const = E2 @ p.const - AQ @ margin_matrix.reshape(-1, order="F")
-        rhs: Any = rhs_const
-        for kk, M in p.lin.items():
-            var = self._vars[kk]
-            v = cp.vec(var, order="F") if len(var.shape) == 2 else var
-            rhs = rhs + (E2 @ M) @ v
-        self._extra.append(lhs == rhs)
+        # m'(S + margin) m = p   <=>   AQ vec(S) - E2 coef(p) + AQ vec(margin) = 0
+        eq = LinForm(AQ @ margin_matrix.reshape(-1, order="F"), {blk: AQ}) - (E2 @ self.coef(p))
+        self._eqs.append(eq)
         self._sos.append(_SOSConstraint(name, p, basis, blk, margin_matrix))
         return basis
 
     def add_equality(self, p: AffinePoly, name: str = "") -> None:
         """Constrain every coefficient of ``p`` to zero."""
-        self._eqs.append((name, p))
+        self._eqs.append(self.coef(p))
 
-    def add_constraint(self, constraint: Any) -> None:
-        """A raw cvxpy constraint over expressions from :meth:`variable_vector`."""
-        self._extra.append(constraint)
+    def add_eq(self, form: LinForm) -> None:
+        """Every row of ``form`` equals zero."""
+        self._eqs.append(form)
 
-    def minimize(self, expr: Any) -> None:
-        self._objective = expr
+    def add_le(self, form: LinForm) -> None:
+        """Every row of ``form`` is at most zero."""
+        self._les.append(form)
 
-    def linear(self, p: AffinePoly, weights: np.ndarray) -> Any:
-        """``weights @ coef(p)`` as a cvxpy expression."""
-        return weights @ self.variable_vector(p)
+    def add_psd(self, matrix: list[list[LinForm]]) -> None:
+        """The symmetric part of a matrix of scalar linear forms is PSD."""
+        self._psd.append(matrix)
 
-    # -------------------------------------------------------- solve
+    def minimize(self, linear: LinForm | None = None, squares: tuple[LinForm, ...] | list[LinForm] = ()) -> None:
+        """Minimize ``sum(linear) + sum_i ||squares_i||^2`` (a convex quadratic in the coefficients)."""
+        self._obj_lin = linear
+        self._obj_sq = list(squares)
+
+    def linear(self, p: AffinePoly, weights: np.ndarray) -> LinForm:
+        """``weights @ coef(p)`` (one row)."""
+        return np.atleast_2d(np.asarray(weights, dtype=float)) @ self.coef(p)
+
+    # -------------------------------------------------------- assembly
     def gram_sizes(self) -> list[int]:
         return [int(c.basis.shape[0]) for c in self._sos]
 
+    def _layout(self) -> tuple[list[int], list[sp.csr_matrix], int]:
+        """Column offset of each block in x and the map from vec(block) to its columns."""
+        offsets, maps, n = [], [], 0
+        for kind, size in self._blocks:
+            offsets.append(n)
+            if kind == "psd":
+                T = _vec_to_tri(size)
+                maps.append(T)
+                n += T.shape[1]
+            else:
+                maps.append(sp.identity(size, format="csr"))
+                n += size
+        return offsets, maps, n
+
+    def _matrix(self, form: LinForm, layout: tuple[list[int], list[sp.csr_matrix], int]) -> sp.csr_matrix:
+        offsets, maps, n = layout
+        if not form.lin:
+            return sp.csr_matrix((form.rows, n))
+        parts = []
+        for k, M in form.lin.items():
+            B = (M @ maps[k]).tocoo()
+            parts.append(sp.coo_matrix((B.data, (B.row, B.col + offsets[k])), shape=(form.rows, n)))
+        return sum(parts[1:], parts[0]).tocsr()
+
+    def _conic(self) -> dict[str, Any]:
+        """``A x + s = b``: zero cone (equalities), nonnegative cone (inequalities), PSD triangle cones."""
+        layout = self._layout()
+        offsets, _, n = layout
+        A_rows: list[sp.csr_matrix] = []
+        b_rows: list[np.ndarray] = []
+        cones: list[tuple[str, int]] = []
+        for kind, forms in (("zero", self._eqs), ("nonneg", self._les)):
+            forms = [f for f in forms if f.rows]
+            if forms:
+                F = LinForm.stack(forms)
+                A_rows.append(self._matrix(F, layout))
+                b_rows.append(-F.const)
+                cones.append((kind, F.rows))
+        for blk, (kind, k) in enumerate(self._blocks):
+            if kind != "psd" or k == 0:
+                continue
+            r, c = _tri_index(k)
+            scale = np.where(r == c, 1.0, math.sqrt(2.0))
+            t = np.arange(r.size)
+            A_rows.append(sp.csr_matrix((-scale, (t, offsets[blk] + t)), shape=(r.size, n)))
+            b_rows.append(np.zeros(r.size))
+            cones.append(("psd", k))
+        for mat in self._psd:
+            k = len(mat)
+            r, c = _tri_index(k)
+            scale = np.where(r == c, 1.0, math.sqrt(2.0))
+            entries = LinForm.stack([(mat[i][j] + mat[j][i]) * (0.5 * s) for i, j, s in zip(r, c, scale)])
+            A_rows.append(-self._matrix(entries, layout))
+            b_rows.append(entries.const)
+            cones.append(("psd", k))
+        A = sp.vstack(A_rows).tocsc() if A_rows else sp.csc_matrix((0, n))
+        b = np.concatenate(b_rows) if b_rows else np.zeros(0)
+        q = np.zeros(n)
+        const = 0.0
+        if self._obj_lin is not None:
+            total = np.ones((1, self._obj_lin.rows)) @ self._obj_lin
+            q += np.asarray(self._matrix(total, layout).todense()).reshape(-1)
+            const += float(total.const[0])
+        G_parts, g_parts = [], []
+        for form in self._obj_sq:
+            G_parts.append(self._matrix(form, layout))
+            g_parts.append(form.const)
+        if G_parts:
+            G = sp.vstack(G_parts).tocsr()
+            g = np.concatenate(g_parts)
+            P = (2.0 * (G.T @ G)).tocsc()
+            q += 2.0 * (G.T @ g)
+            const += float(g @ g)
+        else:
+            G, g, P = None, None, sp.csc_matrix((n, n))
+        return {"A": A, "b": b, "cones": cones, "q": q, "P": P, "G": G, "g": g, "const": const, "n": n,
+                "layout": layout}
+
+    # -------------------------------------------------------- solve
     def solve(self, solver: str = "clarabel", settings: dict[str, Any] | None = None) -> SOSResult:
         """Solve; never raises for solver failures: the status says what happened."""
-        cp = self._cp
-        cons = list(self._extra)
-        for _, p in self._eqs:
-            if p.exps.shape[0]:
-                vec = self.variable_vector(p)
-                # without decision variables this is a numpy array: `== 0` must not compare elementwise
-                cons.append((vec if p.lin else cp.Constant(vec)) == 0)
-        obj = cp.Minimize(self._objective if self._objective is not None else 0)
-        prob = cp.Problem(obj, cons)
         if self._formulate_time is None:  # a re-solve (e.g. a fallback solver) does not formulate again
             self._formulate_time = time.perf_counter() - self._t0
-        formulate = self._formulate_time
-        name = solver.upper()
-        res = SOSResult(status="solver_crash", solver=solver.lower(), formulate_time=formulate)
+        res = SOSResult(status="solver_crash", solver=solver.lower(), formulate_time=self._formulate_time)
         t1 = time.perf_counter()
+        data = self._conic()
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "solution may be inaccurate": the status says so
-                prob.solve(solver=name, **(settings or {}))
-        except cp.error.SolverError as exc:
-            res.status, res.message = "numerical_error", str(exc)
+                if solver.lower() == "clarabel":
+                    status, x, iters, solve_time = _clarabel_solve(data, settings or {})
+                else:
+                    status, x, iters, solve_time = _cvxpy_solve(data, solver, settings or {})
         except (KeyboardInterrupt, SystemExit):
             raise
         except BaseException as exc:  # noqa: BLE001 - pyo3 PanicException is a BaseException
-            res.status, res.message = "solver_crash", f"{type(exc).__name__}: {exc}"
-        else:
-            res.status = _CVXPY_STATUS.get(str(prob.status), "numerical_error")
-        wall = time.perf_counter() - t1
-        stats = getattr(prob, "solver_stats", None)
-        if stats is not None and stats.solve_time is not None:
-            res.solve_time = float(stats.solve_time)
-            res.iterations = stats.num_iters
-        res.compile_time = max(wall - res.solve_time, 0.0)
+            res.status, res.message = _exception_status(exc), f"{type(exc).__name__}: {exc}"
+            res.compile_time = time.perf_counter() - t1
+            return res
+        res.status, res.iterations, res.solve_time = status, iters, solve_time
+        res.compile_time = max(time.perf_counter() - t1 - solve_time, 0.0)
         if not res.ok:
             return res
-        if any(v.value is None for v in self._vars):
+        if x is None or not np.all(np.isfinite(x)):
             res.status, res.message = "numerical_error", "solver returned no primal values"
             return res
-        res.objective = float(prob.value) if prob.value is not None else None
-        for k, v in enumerate(self._vars):
-            res.values[k] = np.asarray(v.value, dtype=float).reshape(-1, order="F")
+        offsets, maps, _ = data["layout"]
+        for k in range(len(self._blocks)):
+            xk = x[offsets[k]: offsets[k] + maps[k].shape[1]]
+            res.values[k] = maps[k] @ xk
+        res.objective = float(data["q"] @ x + 0.5 * x @ (data["P"] @ x)) + data["const"]
         for c in self._sos:
             if c.block is None:
                 res.grams[c.name] = GramRecord(c.name, c.basis, np.zeros((0, 0)), _max_abs(res.value(c.poly).coefs))
@@ -504,6 +669,85 @@ class SOSProgram:
             Q = 0.5 * (Q + Q.T) + M
             res.grams[mname] = _gram_record(mname, basis, Q, None, float(np.diag(M).min()) if k else 0.0)
         return res
+
+
+_CLARABEL_STATUS = {
+    "Solved": "optimal",
+    "AlmostSolved": "optimal_inaccurate",
+    "PrimalInfeasible": "infeasible",
+    "AlmostPrimalInfeasible": "infeasible",
+    "DualInfeasible": "unbounded",
+    "AlmostDualInfeasible": "unbounded",
+    "MaxIterations": "iteration_limit",
+    "MaxTime": "iteration_limit",
+    "NumericalError": "numerical_error",
+    "InsufficientProgress": "numerical_error",
+}
+
+
+def _exception_status(exc: BaseException) -> str:
+    try:
+        import cvxpy as cp
+
+        if isinstance(exc, cp.error.SolverError):
+            return "numerical_error"
+    except ImportError:  # pragma: no cover
+        pass
+    return "solver_crash"
+
+
+def _clarabel_solve(data: dict[str, Any], settings: dict[str, Any]) -> tuple[str, np.ndarray | None, int, float]:
+    """Clarabel on the assembled conic data (its default direct solver choice is kept)."""
+    import clarabel
+
+    cones = []
+    for kind, size in data["cones"]:
+        cones.append({"zero": clarabel.ZeroConeT, "nonneg": clarabel.NonnegativeConeT,
+                      "psd": clarabel.PSDTriangleConeT}[kind](size))
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    for key, val in settings.items():
+        setattr(s, key, val)
+    P = sp.triu(data["P"]).tocsc()
+    solver = clarabel.DefaultSolver(P, data["q"], data["A"], data["b"], cones, s)
+    sol = solver.solve()
+    status = _CLARABEL_STATUS.get(str(sol.status), "numerical_error")
+    x = np.asarray(sol.x, dtype=float) if sol.x is not None else None
+    return status, x, int(sol.iterations), float(sol.solve_time)
+
+
+def _cvxpy_solve(data: dict[str, Any], solver: str, settings: dict[str, Any]) -> tuple[str, np.ndarray | None, int | None, float]:
+    """SCS / MOSEK (or anything cvxpy knows) on the same conic data."""
+    import cvxpy as cp
+
+    n = data["n"]
+    x = cp.Variable(n)
+    A, b = data["A"].tocsr(), data["b"]
+    cons = []
+    row = 0
+    for kind, size in data["cones"]:
+        if kind == "zero":
+            cons.append(A[row: row + size] @ x == b[row: row + size])
+            row += size
+        elif kind == "nonneg":
+            cons.append(A[row: row + size] @ x <= b[row: row + size])
+            row += size
+        else:
+            r, c = _tri_index(size)
+            m = r.size
+            svec = b[row: row + m] - A[row: row + m] @ x
+            M = cp.reshape(_sym_map(size, 1.0 / math.sqrt(2.0)) @ svec, (size, size), order="F")
+            cons.append(0.5 * (M + M.T) >> 0)
+            row += m
+    obj = data["q"] @ x
+    if data["G"] is not None:
+        obj = obj + cp.sum_squares(data["G"] @ x + data["g"]) - 2.0 * (data["G"].T @ data["g"]) @ x
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    prob.solve(solver=solver.upper(), **settings)
+    status = _CVXPY_STATUS.get(str(prob.status), "numerical_error")
+    stats = prob.solver_stats
+    xv = None if x.value is None else np.asarray(x.value, dtype=float)
+    return status, xv, getattr(stats, "num_iters", None), float(getattr(stats, "solve_time", 0.0) or 0.0)
 
 
 def _max_abs(x: np.ndarray) -> float:

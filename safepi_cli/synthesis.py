@@ -21,7 +21,7 @@ import numpy as np
 from .certificate import CertRecord, generators
 from .errors import InfeasibleError
 from .poly import Poly, lie_derivative, linear_part, moment_vector, monomials_of_degree, quadratic_form
-from .sos import AffinePoly, SOSProgram, SOSResult
+from .sos import AffinePoly, LinForm, SOSProgram, SOSResult
 from .spec import Problem
 
 Progress = Callable[[dict[str, Any]], None]
@@ -257,13 +257,14 @@ MARGIN_SCALES = (1.0, 30.0, 900.0)
 H_COEF_BOUND = 1e3  # |coefficients| of a barrier of degree > 2 (scaled states, h(0) = 1)
 
 
-def _sound(res: SOSResult, strict: bool = True) -> bool:
+def _sound(res: SOSResult, strict: bool = True, every_block: bool = False) -> bool:
     """Float proxy of exact verifiability: each strict Gram block keeps its margin after projection.
 
-    ``strict=False`` only asks that the projected block is not provably indefinite.
+    ``strict=False`` only asks that the projected block is positive definite; ``every_block`` applies
+    that to blocks solved without a margin too (a margin-free solve has nothing to keep).
     """
     for g in res.grams.values():
-        if g.size == 0 or g.margin <= 0:
+        if g.size == 0 or (g.margin <= 0 and not every_block):
             continue
         if g.projected_min_eig <= (0.25 * g.margin if strict else 0.0):
             return False
@@ -290,9 +291,12 @@ def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
         for scale in MARGIN_SCALES:
             st = attempt(self, scale, args, kwargs)
             if not st.ok and first is None and scale == MARGIN_SCALES[0] and st.status != "infeasible":
-                # strict margins can leave no interior (a Gram that must be singular):
-                # try without them; the exact verifier decides whether the result stands
+                # strict margins can leave no interior (a Gram that must be singular): try without
+                # them, and keep that only if every block is positive definite after projection
                 st = attempt(self, 0.0, args, kwargs)
+                if st.ok and st.result is not None and not _sound(st.result, strict=False, every_block=True):
+                    return _Step(False, "unverifiable", result=st.result)
+                return st
             if st.ok and (st.result is None or _sound(st.result)):
                 return st
             if not st.ok and first is None:
@@ -424,9 +428,7 @@ class Synthesis:
             W = np.kron(P.R, M)
             W = 0.5 * (W + W.T)
             L = np.linalg.cholesky(W + 1e-14 * np.trace(W) * np.eye(W.shape[0]))
-            cp = prog._cp
-            vec = cp.hstack([prog.variable_vector(u) for u in us_aff])
-            prog.minimize(cp.sum_squares(L.T @ vec))
+            prog.minimize(squares=[L.T @ LinForm.stack([prog.coef(u) for u in us_aff])])
         prog.add_sos(expr, "C4", B.margin(expr))
         res = B.solve(prog)
         if not res.ok:
@@ -452,9 +454,8 @@ class Synthesis:
         dh = self.deg.barrier
         prog = self.B.program()
         h = prog.new_poly(_mons(self.n, 0, dh), "h")
-        cp = prog._cp
-        hv = prog.variable_vector(h)
-        prog.add_constraint(hv[0] == 1.0)  # graded order: the constant monomial comes first
+        hv = prog.coef(h)
+        prog.add_eq(hv[0] - 1.0)  # h(0) = 1; graded order: the constant monomial comes first
         expr = B.c4_expr(h, F, Z)
         prog.add_sos(expr, "C4", B.margin(expr))
         c5 = B.avoidance(prog, h, dh)
@@ -472,7 +473,6 @@ class Synthesis:
                     k = idx[tuple(e)]
                     row.append(-hv[k] if i == j else -0.5 * hv[k])
                 Pm.append(row)
-            Pmat = cp.bmat([[cp.reshape(x, (1, 1), order="F") for x in row] for row in Pm])
             if h_prev is not None and h_prev.degree() == 2:
                 H0, _, _ = quadratic_part(h_prev)
                 P0 = -H0
@@ -482,13 +482,15 @@ class Synthesis:
                 P0 = np.eye(self.n)
             W = np.linalg.inv(P0)
             W = 0.5 * (W + W.T)
-            prog.add_constraint(0.5 * (Pmat + Pmat.T) >> 1e-6 * np.eye(self.n) * float(np.trace(P0)) / self.n)
-            prog.minimize(cp.trace(W @ Pmat))
+            floor = 1e-6 * float(np.trace(P0)) / self.n
+            prog.add_psd([[Pm[i][j] - (floor if i == j else 0.0) for j in range(self.n)] for i in range(self.n)])
+            prog.minimize(sum((Pm[i][j] * W[j, i] for i in range(self.n) for j in range(self.n)), Pm[0][0] * 0.0))
         else:
             # maximize the mean of h over the domain, with the coefficients bounded (h(0) = 1 fixes
             # the scale): without a bound the optimum runs off to infinity and the solve degrades
             w = self.moments(h.exps)
-            prog.add_constraint(cp.abs(hv) <= H_COEF_BOUND)
+            prog.add_le(hv - H_COEF_BOUND)
+            prog.add_le(-hv - H_COEF_BOUND)
             prog.minimize(-(w @ hv) / float(np.prod([b - a for a, b in self.P.domain])))
         res = B.solve(prog)
         if not res.ok:
@@ -542,9 +544,9 @@ class Synthesis:
                 sk = self.B.sos_mult(prog, _even_floor(2 - pk.degree()), f"s{jset}_{k}")
                 expr = expr - sk * pk
             prog.add_sos(expr, f"lvl{jset}")
-        cv = prog.variable_vector(c)
-        prog.add_constraint(cv <= 1e6)
-        prog.minimize(-cv[0])
+        cv = prog.coef(c)
+        prog.add_le(cv - 1e6)
+        prog.minimize(-cv)
         res = self.B.solve(prog)
         if not res.ok:
             return cands
@@ -679,10 +681,8 @@ class Synthesis:
         w = self.moments(V.exps)
         scale = abs(self.int_box(V_prev)) if V_prev is not None else float(w @ np.ones(len(w)))
         scale = scale if scale > 0 else 1.0
-        obj = prog.linear(V, w) / scale
-        if delta is not None:
-            obj = obj + o.K_delta * prog._cp.square(prog.variable_vector(delta)[0]) / scale
-        prog.minimize(obj)
+        squares = [prog.coef(delta) * math.sqrt(o.K_delta / scale)] if delta is not None else []
+        prog.minimize(prog.linear(V, w) / scale, squares)
         res = B.solve(prog)
         if not res.ok:
             return _Step(False, res.status, result=res)
@@ -882,10 +882,11 @@ class Synthesis:
         V, h = prev.V, prev.h
         cands = self.improve(V, h)
         if not cands:
-            raise InfeasibleError(
-                f"iteration {i}: policy improvement infeasible (C4 with u_safe of degree {self.deg.safe_input}); "
-                f"kept the {len(self._iterates)} certified iterate(s)",
-                condition="C4", suggestion="raise degrees.safe_input or degrees.barrier")
+            # the previous policy is always a feasible point of this step (u_safe = u_prev - u^p with the
+            # previous Z), so a failure here is numerical: the run ends at the last certified iterate
+            self._stop_reason = (f"iteration {i}: the improvement step (C4 with u_safe of degree "
+                                 f"{self.deg.safe_input}) found no certified policy; kept the last iterate")
+            return None
         # the largest safe set first with delta = 0; then delta > 0 on the last candidate
         attempts = [(c, False) for c in reversed(cands)] + [(cands[-1], True)]
         status = "infeasible"

@@ -6,9 +6,10 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
+import safepi_cli.sos as sos_module
 from safepi_cli.expr import parse_poly
 from safepi_cli.poly import moment_vector
-from safepi_cli.sos import SOSProgram, gram_map, gram_poly, newton_basis
+from safepi_cli.sos import AffinePoly, SOSProgram, gram_map, gram_poly, newton_basis
 
 XY = ("x", "y")
 MOTZKIN = "x**4*y**2 + x**2*y**4 - 3*x**2*y**2 + 1"
@@ -170,35 +171,61 @@ class PanicException(BaseException):
 
 
 @pytest.mark.parametrize(
-    ("exc", "status"),
+    ("solver", "exc", "status"),
     [
-        (cp.error.SolverError("Solver 'CLARABEL' failed. Try another solver"), "numerical_error"),
-        (PanicException("called `Option::unwrap()` on a `None` value"), "solver_crash"),
-        (RuntimeError("boom"), "solver_crash"),
+        ("scs", cp.error.SolverError("Solver 'SCS' failed. Try another solver"), "numerical_error"),
+        ("clarabel", PanicException("called `Option::unwrap()` on a `None` value"), "solver_crash"),
+        ("clarabel", RuntimeError("boom"), "solver_crash"),
     ],
 )
-def test_solver_failures_become_statuses(monkeypatch: pytest.MonkeyPatch, exc: BaseException, status: str) -> None:
-    def boom(self: object, *args: object, **kwargs: object) -> None:
+def test_solver_failures_become_statuses(monkeypatch: pytest.MonkeyPatch, solver: str, exc: BaseException,
+                                         status: str) -> None:
+    def boom(*args: object, **kwargs: object) -> None:
         raise exc
 
-    monkeypatch.setattr(cp.Problem, "solve", boom)
+    monkeypatch.setattr(cp.Problem, "solve", boom)  # the cvxpy path (SCS, MOSEK)
+    monkeypatch.setattr(sos_module, "_clarabel_solve", boom)  # the direct Clarabel path
     prog = SOSProgram(XY)
     prog.add_sos(parse_poly("x**2 + y**2", XY), "p")
-    res = prog.solve()  # must not raise
+    res = prog.solve(solver)  # must not raise
     assert res.status == status
     assert not res.ok and res.objective is None and not res.grams
     assert str(exc) in res.message
 
 
 def test_keyboard_interrupt_propagates(monkeypatch: pytest.MonkeyPatch) -> None:
-    def interrupt(self: object, *args: object, **kwargs: object) -> None:
+    def interrupt(*args: object, **kwargs: object) -> None:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cp.Problem, "solve", interrupt)
+    monkeypatch.setattr(sos_module, "_clarabel_solve", interrupt)
     prog = SOSProgram(XY)
     prog.add_sos(parse_poly("x**2", XY), "p")
     with pytest.raises(KeyboardInterrupt):
         prog.solve()
+
+
+def test_clarabel_numerical_error_status(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Clarabel reports NumericalError as a status (not an exception): it maps to numerical_error."""
+    import clarabel
+
+    real = clarabel.DefaultSolver
+
+    class Failing:
+        def __init__(self, *args: object) -> None:
+            self.inner = real(*args)
+
+        def solve(self) -> object:
+            sol = self.inner.solve()
+
+            class Sol:
+                status, x, iterations, solve_time = "NumericalError", sol.x, sol.iterations, sol.solve_time
+
+            return Sol()
+
+    monkeypatch.setattr(clarabel, "DefaultSolver", Failing)
+    prog = SOSProgram(XY)
+    prog.add_sos(parse_poly("x**2 + y**2", XY), "p")
+    assert prog.solve().status == "numerical_error"
 
 
 def test_scs_solver_and_unknown_status(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -214,7 +241,19 @@ def test_scs_solver_and_unknown_status(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(cp.Problem, "solve", odd)
     prog = SOSProgram(XY)
     prog.add_sos(parse_poly("x**2", XY), "p")
-    assert prog.solve().status == "numerical_error"
+    assert prog.solve("scs").status == "numerical_error"
+
+
+def test_clarabel_and_scs_agree_on_an_optimum() -> None:
+    """The direct Clarabel path and the cvxpy path solve the same conic data: max gamma for x^4 - 2x^2 is -1."""
+    for solver in ("clarabel", "scs"):
+        prog = SOSProgram(("x",))
+        gamma = prog.new_scalar("gamma")
+        prog.add_sos(AffinePoly.from_poly(parse_poly("x**4 - 2*x**2", ("x",))) - gamma, "p")
+        prog.minimize(-prog.linear(gamma, np.array([1.0])))
+        res = prog.solve(solver, {"eps_abs": 1e-9, "eps_rel": 1e-9} if solver == "scs" else None)
+        assert res.ok, solver
+        assert res.scalar(gamma) == pytest.approx(-1.0, abs=1e-5), solver
 
 
 def test_newton_basis_matches_lp_reference() -> None:

@@ -4,8 +4,8 @@ ratio total / solver time (how much of the time is spent outside the SDP solver)
     .venv/bin/python benchmarks/corpus.py [--profile quick|full] [--jobs N] [--dir problems] [--out DIR]
     .venv/bin/python benchmarks/corpus.py --from results/batch/summary.json   # no re-run
 
-"formulate" = formulate + compile of the SOS programs whose certificates were kept; "solve" = their solver
-time; "other" = the rest of the solve wall time (discarded programs, Python-side work). Runs the corpus with
+"formulate" = formulate + compile of every SOS program of the run (kept or discarded); "solve" = their solver
+time; "other" = the rest of the solve wall time (Python-side algebra, barrier-size estimates, writing). Runs the corpus with
 safepi_cli.batch.run_batch (one worker process per problem).
 """
 

@@ -487,6 +487,8 @@ def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "e
     chosen = range(len(its))
     if final_only and its:
         chosen = range(len(its) - 1, len(its))
+    if tier == "numeric":
+        rep.notes.append("tier numeric: floating-point residual and eigenvalue checks only - not a proof")
     for i in chosen:
         checks = check_iterate(pd, its[i], its[i - 1] if i > 0 else None, tier)
         rep.checks += checks

@@ -198,8 +198,9 @@ def verify(
         con.print(t)
         for s in rep.notes:
             con.print(f"note: {s}", soft_wrap=True)
+        label = "holds numerically (not proven)" if tier == "numeric" else "proven"
         for s in rep.statements:
-            con.print(f"[red]{s}[/red]" if "NOT proven" in s else f"proven: {s}", soft_wrap=True)
+            con.print(f"[red]{s}[/red]" if "NOT proven" in s else f"{label}: {s}", soft_wrap=True)
         for s in rep.falsification:
             con.print(f"falsification: {s}", soft_wrap=True)
         for s in rep.counterexamples:

@@ -793,6 +793,14 @@ class Synthesis:
         if u0 is None:
             u0, source = lqr_policy(self.P), "lqr"
             self._notes.append("no initial_policy given: started from the LQR policy of the linearization")
+        eig = np.linalg.eigvals(linear_part(self.P.closed_loop(u0)))
+        if eig.real.max() >= 0:
+            exc = InfeasibleError(
+                "the initial policy does not stabilize the linearization at the origin (closed-loop eigenvalues "
+                + ", ".join(f"{complex(e).real:.3g}{complex(e).imag:+.3g}j" if abs(e.imag) > 1e-12 else f"{e.real:.3g}"
+                            for e in eig) + "): no value function can certify it",
+                condition="C2", suggestion="give a stabilizing initial_policy, or omit it to start from LQR")
+            return self._result("failed", str(exc), source, exc)
         failure = self._certify_initial(u0)
         if failure is not None:
             return self._result("failed", str(failure), source, failure)

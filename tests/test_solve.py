@@ -182,3 +182,15 @@ def test_scaled_states_give_the_same_certified_answer(tmp_path: Path) -> None:
     assert np.abs(quad_matrix(out.result.final.V) - P_star).max() <= 1e-6 * np.abs(P_star).max()
     rep = verify_result(json.loads(out.path.read_text()))
     assert rep.ok and all(c.tier == "exact" for c in rep.checks)
+
+
+def test_paper_example_as_printed_is_not_stabilizing(tmp_path: Path) -> None:
+    """DESIGN.md 7: read literally, the paper's Example 1 policy gives closed-loop eigenvalues -3.31 and +7.28."""
+    d = json.loads(json.dumps(BASE))
+    d["dynamics"] = {"x1": "x2 + 0.6*x2**2 + 0.4*u2", "x2": "-x1 + x2 + x1**2*x2 + 0.6*u1 + 0.4*u2"}
+    d["initial_policy"] = {"u1": "8.316*x1 + 11.295*x2", "u2": "-8.2*x1 - 1.331*x2"}
+    p = tmp_path / "printed.yaml"
+    p.write_text(yaml.safe_dump(d))
+    r = CliRunner().invoke(app, ["solve", str(p), "--out", str(tmp_path), "--quiet", "--no-plots"])
+    assert r.exit_code == 1
+    assert "does not stabilize" in r.output and "-3.31" in r.output and "7.28" in r.output

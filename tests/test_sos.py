@@ -277,3 +277,31 @@ def test_newton_basis_matches_lp_reference() -> None:
             for i, c in enumerate(cand.tolist()):
                 if ref[i] and tuple(2 * v for v in c) in sset:
                     assert tuple(c) in got
+
+
+def test_affine_psd_matrix_and_bounds() -> None:
+    """max t s.t. [[1, t], [t, 2]] PSD and t <= 5: t = sqrt(2); the same with t <= 1 gives the bound."""
+    for cap, expected in ((5.0, np.sqrt(2.0)), (1.0, 1.0)):
+        prog = SOSProgram(("x",))
+        t = prog.new_scalar("t")
+        tv = prog.coef(t)
+        one = tv * 0.0 + 1.0
+        prog.add_psd([[one, tv], [tv, one * 2.0]])
+        prog.add_le(tv - cap)
+        prog.minimize(-tv)
+        res = prog.solve()
+        assert res.ok
+        assert res.scalar(t) == pytest.approx(expected, abs=1e-7)
+        assert res.objective == pytest.approx(-expected, abs=1e-7)
+
+
+def test_quadratic_objective_value() -> None:
+    """min (c - 3)^2 + c with c free: c = 2.5, objective 2.75 (the reported value includes constants)."""
+    prog = SOSProgram(("x",))
+    c = prog.new_scalar("c")
+    cv = prog.coef(c)
+    prog.minimize(cv, [cv - 3.0])
+    res = prog.solve()
+    assert res.ok
+    assert res.scalar(c) == pytest.approx(2.5, abs=1e-7)
+    assert res.objective == pytest.approx(2.75, abs=1e-7)

@@ -41,13 +41,37 @@ def monomials_of_degree(nvars: int, mindeg: int, maxdeg: int) -> np.ndarray:
     return exps[graded_order(exps)]
 
 
+def unique_monomials(exps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unique exponent rows in graded order and, for every input row, its index among them.
+
+    Rows are encoded as one integer (total degree, then each exponent in mixed radix), whose
+    order is the graded lexicographic order; a 1-D ``np.unique`` on those keys is far cheaper
+    than ``np.unique(axis=0)``.  Falls back to the latter when the keys would overflow.
+    """
+    exps = np.asarray(exps, dtype=np.int64)
+    if exps.shape[0] == 0:
+        return exps, np.zeros(0, dtype=np.int64)
+    deg = exps.sum(axis=1)
+    radix = exps.max(axis=0) + 1
+    if float(deg.max() + 1) * float(np.prod(radix.astype(float))) < 2.0**62:
+        key = deg.copy()
+        for j in range(exps.shape[1]):
+            key = key * radix[j] + exps[:, j]
+        _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        return exps[first], inv.reshape(-1)
+    uniq, inv = np.unique(exps, axis=0, return_inverse=True)
+    order = graded_order(uniq)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return uniq[order], rank[inv.reshape(-1)]
+
+
 def combine_terms(exps: np.ndarray, coefs: np.ndarray, nvars: int) -> tuple[np.ndarray, np.ndarray]:
     """Merge equal monomials, drop exact zeros and sort in graded order."""
     exps = np.asarray(exps, dtype=np.int64).reshape(-1, nvars)
     if exps.shape[0] == 0:
         return exps, np.asarray(coefs).reshape(0)
-    uniq, inv = np.unique(exps, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uniq, inv = unique_monomials(exps)
     if coefs.dtype == object:
         acc = [Fraction(0)] * uniq.shape[0]
         for k, c in zip(inv.tolist(), coefs.tolist(), strict=True):
@@ -57,9 +81,7 @@ def combine_terms(exps: np.ndarray, coefs: np.ndarray, nvars: int) -> tuple[np.n
     else:
         out = np.bincount(inv, weights=coefs, minlength=uniq.shape[0]).astype(np.float64)
     keep = np.array([c != 0 for c in out], dtype=bool) if out.dtype == object else out != 0
-    uniq, out = uniq[keep], out[keep]
-    order = graded_order(uniq)
-    return uniq[order], out[order]
+    return uniq[keep], out[keep]
 
 
 def _as_fraction(c: Any) -> Fraction:

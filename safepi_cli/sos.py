@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from .poly import Poly, combine_terms, graded_order, monomials_of_degree
+from .poly import Poly, combine_terms, graded_order, monomials_of_degree, unique_monomials
 
 #: The normalized solver statuses.
 STATUSES = (
@@ -49,14 +49,7 @@ SOLVED = ("optimal", "optimal_inaccurate")
 
 def _unique_rows(exps: np.ndarray, nvars: int) -> tuple[np.ndarray, np.ndarray]:
     """Sorted unique exponent rows and, for every input row, its index among them."""
-    exps = np.asarray(exps, dtype=np.int64).reshape(-1, nvars)
-    if exps.shape[0] == 0:
-        return exps, np.zeros(0, dtype=np.int64)
-    uniq, inv = np.unique(exps, axis=0, return_inverse=True)
-    order = graded_order(uniq)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    return uniq[order], rank[inv.reshape(-1)]
+    return unique_monomials(np.asarray(exps, dtype=np.int64).reshape(-1, nvars))
 
 
 @dataclass

@@ -555,11 +555,14 @@ class SOSProgram:
         offsets, maps, n = layout
         if not form.lin:
             return sp.csr_matrix((form.rows, n))
-        parts = []
+        rows, cols, vals = [], [], []
         for k, M in form.lin.items():
             B = (M @ maps[k]).tocoo()
-            parts.append(sp.coo_matrix((B.data, (B.row, B.col + offsets[k])), shape=(form.rows, n)))
-        return sum(parts[1:], parts[0]).tocsr()
+            rows.append(B.row)
+            cols.append(B.col + offsets[k])
+            vals.append(B.data)
+        return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                             shape=(form.rows, n))
 
     def _conic(self) -> dict[str, Any]:
         """``A x + s = b``: zero cone (equalities), nonnegative cone (inequalities), PSD triangle cones."""

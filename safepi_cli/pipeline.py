@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .errors import InputError
 from .poly import quadratic_form
 from .result import ProblemData, iterate_to_json, problem_data, problem_to_json, result_to_json, write_json_atomic
 from .scaling import Scaling
@@ -56,7 +57,11 @@ class _Keeper:
         t = time.perf_counter()
         prev = self.encoded[-1] if self.encoded else None
         js = iterate_to_json(it)
-        checks = check_iterate(self.pd, js, prev)
+        try:
+            checks = check_iterate(self.pd, js, prev)
+        except InputError as exc:  # an iterate we cannot even read back is rejected, not a crash
+            self.rejections.append(f"iterate {it.index}: a candidate could not be checked ({exc}); not kept")
+            return False
         if any(c.id == "C3" and not c.ok for c in checks):
             # V <= V_prev could not be proven exactly (a difference at the solver's resolution):
             # drop that claim rather than write a certificate we cannot back

@@ -355,7 +355,12 @@ class LinForm:
 
     def __add__(self, other: LinForm | float | np.ndarray) -> LinForm:
         if not isinstance(other, LinForm):
-            return LinForm(self.const + np.asarray(other, dtype=float), dict(self.lin))
+            c = np.asarray(other, dtype=float)
+            if c.ndim and c.shape != self.const.shape:
+                raise ValueError(f"cannot add {c.shape[0]} constants to a form of {self.rows} rows")
+            return LinForm(self.const + c, dict(self.lin))
+        if other.rows != self.rows:
+            raise ValueError(f"cannot add forms of {self.rows} and {other.rows} rows")
         lin = dict(self.lin)
         for k, M in other.lin.items():
             lin[k] = (lin[k] + M).tocsr() if k in lin else M

@@ -264,7 +264,8 @@ def _sound(res: SOSResult, strict: bool = True, every_block: bool = False) -> bo
     that to blocks solved without a margin too (a margin-free solve has nothing to keep).
     """
     for g in res.grams.values():
-        if g.size == 0 or (g.margin <= 0 and not every_block):
+        # C3 (margin 0 by design) may be dropped later by the pipeline: it never makes a step unsound
+        if g.size == 0 or (g.margin <= 0 and (not every_block or g.name == "C3")):
             continue
         if g.projected_min_eig <= (0.25 * g.margin if strict else 0.0):
             return False
@@ -572,15 +573,16 @@ class Synthesis:
         out: list[tuple[Poly, Poly, list[CertRecord]]] = []
         h: Poly | None = None
         Z: Poly | None = None
+        z_start: _Step | None = None
         for cand in self.initial_barrier_guess(F):
-            st = self.z_step(cand, F)
-            if st.ok:
-                h, Z = cand, st.values["Z"]
+            z_start = self.z_step(cand, F)
+            if z_start.ok:
+                h, Z = cand, z_start.values["Z"]
                 break
-        if h is not None:
+        if h is not None and z_start is not None:
             fb = self.fixed_barrier_records(h)
             if fb.ok:
-                out.append((h, Z, [self.c4_record(self.z_step(h, F), u_desc)] + fb.records))
+                out.append((h, Z, [self.c4_record(z_start, u_desc)] + fb.records))
             elif self.P.initial_set is not None:
                 h, Z = self.grow_to_contain(F, h, Z, u_desc)
             hs = self.h_step(F, Z, h, u_desc)
@@ -710,17 +712,6 @@ class Synthesis:
                 f"C3 (V <= V_prev) infeasible ({st.status}): evaluated without the monotonicity constraint")
         return st2
 
-    def evaluate_with_fallback(self, u: list[Poly], h: Poly, V_prev: Poly | None) -> _Step:
-        """E(u, h) with delta = 0 first; relax delta only when that is infeasible (and say so)."""
-        st = self.evaluate_monotone(u, h, V_prev, allow_delta=False)
-        if st.ok:
-            return st
-        st2 = self.evaluate_monotone(u, h, V_prev, allow_delta=True)
-        if st2.ok:
-            st2.values.setdefault("notes", []).append(
-                f"C2 infeasible with delta = 0 ({st.status}); relaxed: delta = {st2.values['delta']:.3g} (no cost bound)")
-        return st2
-
     # ------------------------------------------------------------ improvement
     def performance_policy(self, V: Poly) -> list[Poly]:
         """u^p = -1/2 R^-1 (dV/dx g)'."""
@@ -798,7 +789,8 @@ class Synthesis:
             exc = InfeasibleError(
                 "the initial policy does not stabilize the linearization at the origin (closed-loop eigenvalues "
                 + ", ".join(f"{complex(e).real:.3g}{complex(e).imag:+.3g}j" if abs(e.imag) > 1e-12 else f"{e.real:.3g}"
-                            for e in eig) + "): no value function can certify it",
+                            for e in eig) + "): C2 cannot hold near the origin with delta = 0; safepi needs a "
+                "stabilizing initial policy",
                 condition="C2", suggestion="give a stabilizing initial_policy, or omit it to start from LQR")
             return self._result("failed", str(exc), source, exc)
         failure = self._certify_initial(u0)
@@ -868,8 +860,12 @@ class Synthesis:
         attempts = [(c, False) for c in reversed(bcands)] + [(bcands[0], True)]
         status = "infeasible"
         for (h, Z, brecs), relax in attempts:
-            ev = self.evaluate_with_fallback(u0, h, None) if relax else self.evaluate(u0, h, None, allow_delta=False)
+            ev = self.evaluate(u0, h, None, allow_delta=relax)
             status = ev.status
+            if ev.ok and relax:
+                ev.values.setdefault("notes", []).append(
+                    f"C2 infeasible with delta = 0 on every certified safe set; relaxed: delta = "
+                    f"{ev.values['delta']:.3g} (no cost bound)")
             if not ev.ok:
                 continue
             V = ev.values["V"]
@@ -890,19 +886,29 @@ class Synthesis:
         V, h = prev.V, prev.h
         cands = self.improve(V, h)
         if not cands:
-            # the previous policy is always a feasible point of this step (u_safe = u_prev - u^p with the
-            # previous Z), so a failure here is numerical: the run ends at the last certified iterate
-            self._stop_reason = (f"iteration {i}: the improvement step (C4 with u_safe of degree "
-                                 f"{self.deg.safe_input}) found no certified policy; kept the last iterate")
-            return None
+            up = self.performance_policy(V)
+            if max((a - b).degree() for a, b in zip(prev.policy, up)) <= self.deg.safe_input:
+                # the previous policy is a feasible point of this step (u_safe = u_prev - u^p with the previous
+                # h and Z): the failure is numerical, and the previous iterate is the best certified policy
+                self._stop_reason = (f"iteration {i}: the improvement step (C4 with u_safe of degree "
+                                     f"{self.deg.safe_input}) failed numerically; the last certified iterate stands")
+                return None
+            raise InfeasibleError(
+                f"iteration {i}: policy improvement infeasible (C4 with u_safe of degree {self.deg.safe_input}); "
+                f"kept the {len(self._iterates)} certified iterate(s)",
+                condition="C4", suggestion="raise degrees.safe_input or degrees.barrier")
         # the largest safe set first with delta = 0; then delta > 0 on the last candidate
         attempts = [(c, False) for c in reversed(cands)] + [(cands[-1], True)]
         status = "infeasible"
         for (u, us, hc, Zc, recs, inter), relax in attempts:
-            ev = self.evaluate_with_fallback(u, hc, V) if relax else self.evaluate_monotone(u, hc, V, allow_delta=False)
+            ev = self.evaluate_monotone(u, hc, V, allow_delta=relax)
             status = ev.status
             if not ev.ok:
                 continue
+            if relax:
+                ev.values.setdefault("notes", []).append(
+                    f"C2 infeasible with delta = 0 for every candidate; relaxed: delta = {ev.values['delta']:.3g} "
+                    "(no cost bound)")
             Vn = ev.values["V"]
             int_new = self.int_box(Vn)
             if int_new > prev.int_V and ev.values["delta"] <= prev.delta:

@@ -17,6 +17,7 @@ arithmetic.  What is recomputed: everything else.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -290,7 +291,7 @@ def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | N
 
 def _rational(x: Any, where: str) -> Fraction:
     """A stored number as an exact rational; non-finite or non-numeric values are a malformed file."""
-    if isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x):
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or (isinstance(x, float) and not math.isfinite(x)):
         raise InputError(f"{where}: expected a finite number, got {x!r}")
     return Fraction(x)
 

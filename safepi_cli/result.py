@@ -112,6 +112,9 @@ def cert_to_json(c: CertRecord) -> dict[str, Any]:
         "name": c.name,
         "claim": c.claim,
         "data": data,
+        # the certified polynomial as the solver produced it: informative only, `safepi verify`
+        # rebuilds it exactly from the problem and the iterate and never reads this field
+        "polynomial": poly_to_json(c.sos.poly),
         "sos": gram_to_json(c.sos),
         "multipliers": {k: gram_to_json(g) for k, g in c.multipliers.items()},
         "solver": c.solver,

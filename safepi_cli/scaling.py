@@ -66,7 +66,7 @@ class Scaling:
         s = self._factors(g.basis, -1)
         Q = g.gram * np.outer(s, s)
         min_eig = float(np.linalg.eigvalsh(Q).min()) if Q.size else 0.0
-        return GramRecord(g.name, g.basis, Q, g.residual, min_eig, g.margin)
+        return GramRecord(g.name, g.basis, Q, g.residual, min_eig, g.margin, min_eig, self.to_x(g.poly))
 
     # ------------------------------------------------------------ problem → z
     def problem_to_z(self, P: Problem) -> Problem:

@@ -267,6 +267,7 @@ class GramRecord:
     min_eig: float = 0.0
     margin: float = 0.0
     projected_min_eig: float = 0.0  # after the least-norm correction that makes m'Qm = p (floats)
+    poly: Poly | None = None  # the certified polynomial p at the solution (floats; informative)
 
     @property
     def size(self) -> int:
@@ -761,7 +762,7 @@ def _gram_record(name: str, basis: np.ndarray, Q: np.ndarray, p: Poly | None, ma
     if p is not None and Q.size:
         resid = _max_abs((gram_poly(basis, Q, p.names) - p).coefs)
         proj = float(np.linalg.eigvalsh(project_gram_float(basis, Q, p)).min())
-    return GramRecord(name, basis, Q, resid, min_eig, margin, proj)
+    return GramRecord(name, basis, Q, resid, min_eig, margin, proj, p)
 
 
 def project_gram_float(basis: np.ndarray, Q: np.ndarray, p: Poly) -> np.ndarray:

@@ -325,3 +325,13 @@ def test_non_finite_number_is_a_bad_file(example1: tuple[Path, dict], tmp_path: 
     p.write_text(bad)
     code, out = _cli(str(p))
     assert code == 2 and "Infinity" in out and "Traceback" not in out
+
+
+def test_stored_certified_polynomial_is_not_trusted(example1: tuple[Path, dict], tmp_path: Path) -> None:
+    """The file stores each certified polynomial for readers, but verify rebuilds it: garbage there changes nothing."""
+    _, data = example1
+    d = copy.deepcopy(data)
+    c2 = _cert(d, "C2")
+    assert c2["polynomial"]["coefficients"]  # written by solve
+    c2["polynomial"] = {"monomials": [[0, 0]], "coefficients": [-1.0]}
+    assert _failed(_write(tmp_path, d)) == set()

@@ -105,7 +105,10 @@ def solve(
         if not no_plots and res.iterates:
             _simulate_and_plot(outcome.path, outcome.data, con, tolerate=True)
         if res.status != "certified":
-            typer.echo(f"error: {prob.name}: {res.message}", err=True)
+            hint = ""
+            if res.failure is not None and res.failure.suggestion:
+                hint = f" (condition {res.failure.condition}: {res.failure.suggestion})"
+            typer.echo(f"error: {prob.name}: {res.message}{hint}", err=True)
         return outcome.exit_code
 
     _run(body)

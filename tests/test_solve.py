@@ -194,3 +194,29 @@ def test_paper_example_as_printed_is_not_stabilizing(tmp_path: Path) -> None:
     r = CliRunner().invoke(app, ["solve", str(p), "--out", str(tmp_path), "--quiet", "--no-plots"])
     assert r.exit_code == 1
     assert "does not stabilize" in r.output and "-3.31" in r.output and "7.28" in r.output
+
+
+def test_a_late_failure_keeps_every_certified_iterate(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A step that fails at iteration 2 ends the run with exit 1, and the file keeps iterates 0 and 1, verified."""
+    from safepi_cli import synthesis
+    from safepi_cli.errors import InfeasibleError
+    from safepi_cli.verify import verify_result
+
+    real = synthesis.Synthesis._iteration
+
+    def failing(self, i, prev):
+        if i == 2:
+            raise InfeasibleError("iteration 2: forced failure", condition="C2", suggestion="raise degrees.value")
+        return real(self, i, prev)
+
+    monkeypatch.setattr(synthesis.Synthesis, "_iteration", failing)
+    r = CliRunner().invoke(app, ["solve", str(ROOT / "problems" / "example1.yaml"), "--out", str(tmp_path),
+                                 "--quiet", "--no-plots"])
+    assert r.exit_code == 1
+    assert "forced failure" in r.output and "raise degrees.value" in r.output
+    data = json.loads((tmp_path / "example1" / "result.json").read_text())
+    assert data["status"] == "failed"
+    assert [it["index"] for it in data["iterates"]] == [0, 1]
+    assert data["final"]["index"] == 1
+    assert verify_result(data).ok
+    assert not list((tmp_path / "example1").glob("*.tmp"))  # atomic writes leave no temporary files

@@ -444,7 +444,7 @@ def plot_cost(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = Non
             ax.set_ylabel("J (cost over the horizon)")
         if vals and max(vals) / max(min(vals), 1e-12) > 30:
             ax.set_yscale("log")
-        elif vals:
+        elif vals and max(vals) > 0:
             ax.set_ylim(0, max(vals) * 1.25)
         ax.set_xticks(range(K), ["(" + ", ".join(f"{v:.2g}" for v in x0) + ")" for x0 in X0],
                       rotation=30 if K > 4 else 0)

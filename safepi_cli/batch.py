@@ -2,7 +2,7 @@
 
 For every problem YAML in a directory (files with a ``claim:`` section are verify inputs and are skipped),
 one worker process runs :func:`safepi_cli.pipeline.solve`, then :func:`safepi_cli.verify.verify_result` on
-the written result file, then ``safepi_cli.simulate.simulate_result`` when that module exists. The parent
+the written result file, then ``safepi_cli.simulate.simulate_result`` (when there is a policy). The parent
 prints one progress line per problem and writes ``OUT/summary.json`` and ``OUT/summary.md``.
 
 The ``expect:`` section of a problem file (any mapping; the keys below are the ones checked by
@@ -167,7 +167,7 @@ def _num(x: Any) -> float | None:
 
 
 def run_one(path: str, out: str, profile: str = "full") -> dict[str, Any]:
-    """Solve, verify and (when available) simulate one problem; never raises: errors go into the row."""
+    """Solve, verify and (with a policy) simulate one problem; never raises: errors go into the row."""
     import yaml
 
     t0 = time.perf_counter()
@@ -223,21 +223,19 @@ def run_one(path: str, out: str, profile: str = "full") -> dict[str, Any]:
         # a run that certified nothing has nothing to verify; that is its status, not a verification failure
         row["verify_ok"] = rep.ok or not its
         row["verify_failures"] = [f"iterate {c.iterate} {c.id}: {c.detail}" for c in rep.checks if not c.ok][:5]
-        # simulation, when the module exists
-        sim = _simulator()
-        if sim is None:
-            row["simulation"] = "unavailable (safepi_cli.simulate.simulate_result not found)"
-        elif not its or fin is None or fin.policy is None:
+        from .simulate import simulate_result
+
+        if not its or fin is None or fin.policy is None:
             row["simulation"] = "skipped (no policy)"
         else:
             ts = time.perf_counter()
             try:
-                sres = sim(data)
+                sres = simulate_result(data)
                 row["simulation"] = "ok"
                 row.update(_sim_summary(sres, data))
             except SafepiError as exc:
                 row["simulation"] = f"failed: {exc}"
-            except Exception as exc:  # noqa: BLE001 - another engineer's module: report, do not crash the batch
+            except Exception as exc:  # noqa: BLE001 - a simulation crash is reported; the certificate stands
                 row["simulation"] = f"crashed: {type(exc).__name__}: {exc}"
             times["simulate"] = time.perf_counter() - ts
         times["other"] = max(t_solve_wall - times["formulate"] - times["solve"] - outcome.verify_seconds, 0.0)
@@ -255,14 +253,6 @@ def run_one(path: str, out: str, profile: str = "full") -> dict[str, Any]:
     times["total_over_solver"] = (times["wall"] / solver) if solver > 0 else None
     row["times"] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in times.items()}
     return row
-
-
-def _simulator() -> Callable[[dict[str, Any]], Any] | None:
-    try:
-        from . import simulate as simmod  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    return getattr(simmod, "simulate_result", None)
 
 
 def _median(vals: list[float]) -> float | None:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import ast
 import math
 from collections.abc import Sequence
-from fractions import Fraction
 
 from .errors import ParseError
 from .poly import Poly
@@ -155,8 +154,3 @@ class _Builder:
         if v > MAX_POWER:
             raise self.fail(power, f"exponent {v} exceeds the limit {MAX_POWER}")
         return v
-
-
-def exact_constant(text: str) -> Fraction:
-    """The exact value of a decimal literal (used where a user number must be kept exactly)."""
-    return Fraction(text)

@@ -205,11 +205,6 @@ class Poly:
         keep = mags > thr
         return Poly(self.names, self.exps[keep], self.coefs[keep], canonical=True)
 
-    def rename(self, names: Sequence[str]) -> Poly:
-        if len(names) != self.nvars:
-            raise ValueError("rename needs the same number of variables")
-        return Poly(names, self.exps, self.coefs, canonical=True)
-
     def embed(self, names: Sequence[str]) -> Poly:
         """Express this polynomial over a superset of its variables."""
         cols = [list(names).index(v) for v in self.names]
@@ -444,18 +439,6 @@ def moment_vector(exps: np.ndarray, box: Sequence[Sequence[Number]], exact: bool
     hi = np.array([float(b) for _, b in box])
     k1 = exps + 1
     return np.prod((hi[None, :] ** k1 - lo[None, :] ** k1) / k1, axis=1)
-
-
-def poly_matrix_apply(rows: Sequence[Sequence[Poly]], vec: Sequence[Poly]) -> list[Poly]:
-    """Matrix-vector product of polynomial matrices."""
-    out = []
-    for row in rows:
-        acc = Poly.zero(vec[0].names, any(p.is_exact for p in vec))
-        for a, b in zip(row, vec, strict=False):
-            if a.nterms and b.nterms:
-                acc = acc + a * b
-        out.append(acc)
-    return out
 
 
 def lie_derivative(p: Poly, field: Sequence[Poly]) -> Poly:

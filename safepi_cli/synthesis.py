@@ -126,7 +126,6 @@ class _Builder:
         self.o = problem.options
         self.names = problem.states
         self.n = problem.n
-        self.box = problem.domain
         self.mult_deg = problem.degrees.multiplier
         self.settings = _solver_settings(self.o.solver)
         self.margin_scale = 1.0

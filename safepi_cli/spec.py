@@ -373,6 +373,8 @@ class _Ctx:
         return deg
 
     def options(self, d: dict) -> Options:
+        if d.get("monotone") is False:  # YAML 1.1 reads an unquoted `off` as false
+            d = dict(d, monotone="off")
         for k, v in d.items():
             if k not in OPTION_TYPES:
                 raise self.err(f"options.{k}", f"unknown option (allowed: {', '.join(sorted(OPTION_TYPES))})")

@@ -220,3 +220,10 @@ def test_a_late_failure_keeps_every_certified_iterate(tmp_path: Path, monkeypatc
     assert data["final"]["index"] == 1
     assert verify_result(data).ok
     assert not list((tmp_path / "example1").glob("*.tmp"))  # atomic writes leave no temporary files
+
+
+def test_unquoted_off_is_accepted_for_monotone() -> None:
+    """`monotone: off` without quotes is YAML 1.1's false; it means "off", not a type error."""
+    d = json.loads(json.dumps(BASE))
+    d["options"]["monotone"] = yaml.safe_load("off")
+    assert parse_problem(d, "ex", "ex").options.monotone == "off"

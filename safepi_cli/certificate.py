@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .poly import Poly, lie_derivative, quadratic_form
+from .poly import Poly, affine_field, lie_derivative, quadratic_form
 from .sos import GramRecord, gram_poly
 
 
@@ -212,14 +212,7 @@ def closed_loop_context(problem: Any, policy: list[Poly] | None, exact: bool) ->
     if not policy:
         return f, None
     u = [cv(p) for p in policy]
-    F = []
-    for i in range(problem.n):
-        acc = f[i]
-        for j in range(problem.m):
-            gij = cv(problem.g[i][j])
-            if gij.nterms and u[j].nterms:
-                acc = acc + gij * u[j]
-        F.append(acc)
+    F = affine_field(f, [[cv(gij) for gij in row] for row in problem.g], u)
     if exact:
         from fractions import Fraction
 

@@ -475,3 +475,15 @@ def linear_part(polys: Sequence[Poly]) -> np.ndarray:
             A[i, int(np.argmax(e))] = float(c)
     return A
 
+
+def affine_field(f: Sequence[Poly], g: Sequence[Sequence[Poly]], u: Sequence[Poly]) -> list[Poly]:
+    """The closed loop ``f + g u`` of an input-affine system (float or exact, following the inputs)."""
+    out = []
+    for fi, gi in zip(f, g):
+        acc = fi
+        for gij, uj in zip(gi, u):
+            if gij.nterms and uj.nterms:
+                acc = acc + gij * uj
+        out.append(acc)
+    return out
+

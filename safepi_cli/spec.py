@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import InputError, ParseError
 from .expr import parse_inequality, parse_poly
-from .poly import Poly
+from .poly import Poly, affine_field
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 TOP_KEYS = {
@@ -118,14 +118,7 @@ class Problem:
 
     def closed_loop(self, u: list[Poly]) -> list[Poly]:
         """``f + g u`` as a list of polynomials."""
-        out = []
-        for i in range(self.n):
-            acc = self.f[i]
-            for j in range(self.m):
-                if self.g[i][j].nterms and u[j].nterms:
-                    acc = acc + self.g[i][j] * u[j]
-            out.append(acc)
-        return out
+        return affine_field(self.f, self.g, u)
 
 
 def load_problem(path: str | Path, overrides: dict[str, Any] | None = None) -> Problem:

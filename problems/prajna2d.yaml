@@ -10,19 +10,6 @@
 # Note: X0 reaches x1 = 2 beyond the saddles (+-sqrt(3), 0), so no bounded invariant set contains it:
 #   {h >= 0} must be unbounded (Prajna's global form, Z = 0, h non-decreasing along trajectories).
 # Omega = [-3, 3]^2 (our choice: it covers X0, Xu and the saddles; it weighs the set enlargement only).
-name: prajna2d
-description: Prajna & Jadbabaie 2004 - autonomous barrier certificate, degree 4
-states: [x1, x2]
-inputs: []
-dynamics:
-  x1: x2
-  x2: -x1 + x1**3/3 - x2
-initial_set: (x1 - 1.5)**2 + x2**2 <= 0.25
-unsafe:
-  - (x1 + 1)**2 + (x2 + 1)**2 <= 0.16
-domain: [[-3, 3], [-3, 3]]
-degrees: {value: 2, barrier: 4}
-simulate: {horizon: 10, initial_states: [[1.5, 0], [1.2, 0.3], [1.8, -0.2]]}
 # Outcome here (expected failure, numerical): X0 reaches past the saddle (sqrt(3), 0), so trajectories from X0
 #   escape to infinity and the safe set must be unbounded: no Lyapunov sublevel set works, and safepi falls
 #   back to the global form (Z = 0: dh/dx f is SOS). That polynomial vanishes at the three equilibria

@@ -19,6 +19,24 @@ MAX_LENGTH = 20_000
 #: term pairs a product may form: bounds the memory a short text can make us allocate.
 MAX_TERMS = 50_000
 MAX_PAIRS = 2_000_000
+#: Largest number of syntax-tree nodes an expression may have (the builder works without recursion).
+MAX_NODES = 20_000
+
+
+def _parse_tree(src: str, where: str) -> ast.Expression:
+    """``ast.parse`` in eval mode; deep nesting and other parser failures are :class:`ParseError`."""
+    try:
+        tree = ast.parse(src, mode="eval")
+    except SyntaxError as exc:
+        raise ParseError(f"{where}: cannot parse {src!r}: {exc.msg}") from None
+    except (RecursionError, MemoryError, ValueError):
+        raise ParseError(f"{where}: expression nested too deeply to parse") from None
+    count = 0
+    for _ in ast.walk(tree):  # breadth-first with a queue: no recursion
+        count += 1
+        if count > MAX_NODES:
+            raise ParseError(f"{where}: expression has more than {MAX_NODES} syntax nodes")
+    return tree
 
 
 def parse_poly(text: object, names: Sequence[str], where: str = "expression") -> Poly:
@@ -51,10 +69,7 @@ def parse_poly(text: object, names: Sequence[str], where: str = "expression") ->
         raise ParseError(f"{where}: empty expression")
     if len(src) > MAX_LENGTH:
         raise ParseError(f"{where}: expression longer than {MAX_LENGTH} characters")
-    try:
-        tree = ast.parse(src, mode="eval")
-    except SyntaxError as exc:
-        raise ParseError(f"{where}: cannot parse {src!r}: {exc.msg}") from None
+    tree = _parse_tree(src, where)
     return _Builder(src, tuple(names), where).build(tree.body)
 
 
@@ -62,10 +77,9 @@ def parse_inequality(text: object, names: Sequence[str], where: str) -> Poly:
     """Parse ``lhs <= rhs`` (or ``<``, ``>=``, ``>``) into ``p`` with the set being ``{p >= 0}``."""
     if not isinstance(text, str):
         raise ParseError(f"{where}: expected an inequality such as 'x1**2 + x2**2 <= 1', got {text!r}")
-    try:
-        tree = ast.parse(text.strip(), mode="eval")
-    except SyntaxError as exc:
-        raise ParseError(f"{where}: cannot parse {text!r}: {exc.msg}") from None
+    if len(text) > MAX_LENGTH:
+        raise ParseError(f"{where}: inequality longer than {MAX_LENGTH} characters")
+    tree = _parse_tree(text.strip(), where)
     node = tree.body
     if not isinstance(node, ast.Compare) or len(node.ops) != 1:
         raise ParseError(f"{where}: {text!r} is not a single inequality (use <=, <, >= or >)")
@@ -87,7 +101,28 @@ class _Builder:
         seg = ast.get_source_segment(self.src, node) or self.src
         return ParseError(f"{self.where}: {why} in {seg!r}")
 
-    def build(self, node: ast.AST) -> Poly:
+    def build(self, root: ast.AST) -> Poly:
+        """The polynomial of a syntax tree, built bottom-up with an explicit stack (no recursion)."""
+        done: dict[int, Poly] = {}
+        stack: list[tuple[ast.AST, bool]] = [(root, False)]
+        while stack:
+            node, expanded = stack.pop()
+            kids = self._children(node)
+            if not expanded and kids:
+                stack.append((node, True))
+                stack.extend((k, False) for k in kids)
+                continue
+            done[id(node)] = self._combine(node, [done.pop(id(k)) for k in kids])
+        return done[id(root)]
+
+    def _children(self, node: ast.AST) -> list[ast.AST]:
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            return [node.operand]
+        if isinstance(node, ast.BinOp):
+            return [node.left] if isinstance(node.op, ast.Pow) else [node.left, node.right]
+        return []
+
+    def _combine(self, node: ast.AST, args: list[Poly]) -> Poly:
         if isinstance(node, ast.Constant):
             v = node.value
             if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -103,11 +138,10 @@ class _Builder:
                 raise self.fail(node, f"unknown symbol {node.id!r} (declared: {allowed})")
             return Poly.variable(self.names, node.id)
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-            p = self.build(node.operand)
-            return -p if isinstance(node.op, ast.USub) else p
+            return -args[0] if isinstance(node.op, ast.USub) else args[0]
         if isinstance(node, ast.BinOp):
             if isinstance(node.op, ast.Pow):
-                base = self.build(node.left)
+                base = args[0]
                 k = self._exponent(node.right, node)
                 if base.degree() * k > 4 * MAX_POWER:
                     raise self.fail(node, "resulting degree too large")
@@ -115,7 +149,7 @@ class _Builder:
                 if k > 1 and math.comb(nv + base.degree() * k, nv) > MAX_TERMS:
                     raise self.fail(node, "expansion too large")
                 return base**k
-            left, right = self.build(node.left), self.build(node.right)
+            left, right = args
             if isinstance(node.op, ast.Mult) and (
                 left.nterms * right.nterms > MAX_PAIRS or left.degree() + right.degree() > 4 * MAX_POWER
             ):

@@ -19,6 +19,11 @@ from .expr import parse_inequality, parse_poly
 from .poly import Poly, affine_field
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+#: a problem name is a file-name component: no path separators, no leading dot or dash
+_FILE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}$")
+MAX_FILE_BYTES = 1_000_000
+#: the largest number of YAML nodes a problem file may expand to (aliases count every time they are used)
+MAX_YAML_NODES = 100_000
 TOP_KEYS = {
     "name", "description", "states", "inputs", "dynamics", "cost", "unsafe", "initial_set",
     "initial_policy", "domain", "degrees", "options", "simulate", "plot", "expect", "claim",
@@ -52,13 +57,27 @@ class Options:
     solver: str = "clarabel"
     seed: int = 0
     scale_states: bool = True  # solve in z = D^-1 x, D powers of two from the domain (exact)
+    max_gram_size: int = 300  # refuse (before building) an SOS program whose Gram block would exceed this
 
 
 OPTION_TYPES: dict[str, type | tuple[type, ...]] = {
     "K_delta": (int, float), "max_iterations": int, "tolerance": (int, float), "localize": bool,
     "monotone": str, "eps_V": (int, float), "eps_h": (int, float), "gram_margin": (int, float),
     "alternation_rounds": int, "barrier_rounds": int, "solver": str, "seed": int, "scale_states": bool,
+    "max_gram_size": int,
 }
+
+#: documented bounds of the numeric options (inclusive; a lower bound of 0 for a float means "positive")
+OPTION_BOUNDS: dict[str, tuple[float, float]] = {
+    "K_delta": (0.0, 1e12), "max_iterations": (0, 200), "tolerance": (0.0, 1.0), "eps_V": (0.0, 1.0),
+    "eps_h": (0.0, 1e3), "gram_margin": (0.0, 1e-2), "alternation_rounds": (0, 50), "barrier_rounds": (0, 50),
+    "seed": (0, 2**32 - 1), "max_gram_size": (1, 2000),
+}
+#: documented bounds of the ``simulate`` fields
+SIMULATE_BOUNDS: dict[str, tuple[float, float]] = {
+    "horizon": (0.0, 1e4), "steps": (2, 100_000), "samples": (1, 1000), "alpha": (0.0, 1e6),
+}
+MAX_INITIAL_STATES = 1000
 
 
 @dataclass(frozen=True)
@@ -102,6 +121,7 @@ class Problem:
     path: str = ""
     sha256: str = ""
     raw: dict[str, Any] = field(default_factory=dict)
+    source: str = ""  # the YAML text the problem was parsed from ("" when built from a mapping)
     state_scale: tuple[float, ...] | None = None  # set by scaling: these states are z = x / d
 
     def c1_weights(self) -> tuple[float, ...] | None:
@@ -123,20 +143,90 @@ class Problem:
 
 def load_problem(path: str | Path, overrides: dict[str, Any] | None = None) -> Problem:
     """Read and validate a problem file."""
-    import yaml
-
     p = Path(path)
-    try:
-        data_bytes = p.read_bytes()
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read: {exc.strerror}") from None
-    try:
-        data = yaml.safe_load(data_bytes.decode("utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise InputError(f"{p}: not valid YAML: {exc}") from None
+    data, data_bytes = read_yaml(p)
     prob = parse_problem(data, str(p), default_name=p.stem, overrides=overrides)
     prob.sha256 = hashlib.sha256(data_bytes).hexdigest()
+    prob.source = data_bytes.decode("utf-8")
     return prob
+
+
+def problem_from_text(text: str, where: str, default_name: str = "problem",
+                      overrides: dict[str, Any] | None = None) -> Problem:
+    """Parse a problem from its YAML text (as stored in a result file, or sent to a worker)."""
+    data = parse_yaml(text.encode("utf-8"), where)
+    prob = parse_problem(data, where, default_name=default_name, overrides=overrides)
+    prob.sha256 = hashlib.sha256(text.encode("utf-8")).hexdigest()
+    prob.source = text
+    return prob
+
+
+def read_yaml(path: str | Path) -> tuple[Any, bytes]:
+    """Read a YAML file with the strict loader; returns (data, the file's bytes)."""
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise InputError(f"{p}: file of {size} bytes is larger than the limit of {MAX_FILE_BYTES} bytes")
+        data_bytes = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    return parse_yaml(data_bytes, str(p)), data_bytes
+
+
+def parse_yaml(data_bytes: bytes, where: str) -> Any:
+    """YAML bytes -> data with :class:`StrictLoader`: duplicate keys and alias bombs are input errors."""
+    import yaml
+
+    if len(data_bytes) > MAX_FILE_BYTES:
+        raise InputError(f"{where}: {len(data_bytes)} bytes is larger than the limit of {MAX_FILE_BYTES} bytes")
+    try:
+        data = yaml.load(data_bytes.decode("utf-8"), Loader=_strict_loader())  # noqa: S506 - a SafeLoader subclass
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
+    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as exc:
+        raise InputError(f"{where}: not valid YAML: {exc}") from None
+    _check_expanded_size(data, where)
+    return data
+
+
+def _strict_loader() -> type:
+    """A :class:`yaml.SafeLoader` that rejects duplicate mapping keys (YAML says they are errors)."""
+    import yaml
+
+    class StrictLoader(yaml.SafeLoader):
+        def construct_mapping(self, node: Any, deep: bool = False) -> dict[Any, Any]:
+            seen: dict[Any, Any] = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=deep)
+                try:
+                    hash(key)
+                except TypeError:
+                    raise InputError(f"line {key_node.start_mark.line + 1}: a mapping key must be a scalar") from None
+                if key in seen:
+                    raise InputError(f"line {key_node.start_mark.line + 1}: duplicate key {key!r} "
+                                     f"(first at line {seen[key].start_mark.line + 1})")
+                seen[key] = key_node
+            return super().construct_mapping(node, deep=deep)
+
+    StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, StrictLoader.construct_mapping)
+    return StrictLoader
+
+
+def _check_expanded_size(data: Any, where: str) -> None:
+    """Count the nodes of ``data`` as a reader would see them (aliases expanded), without recursion."""
+    stack, count = [data], 0
+    while stack:
+        x = stack.pop()
+        count += 1
+        if count > MAX_YAML_NODES:
+            raise InputError(f"{where}: the file expands to more than {MAX_YAML_NODES} YAML nodes "
+                             "(aliases are counted every time they are used): refused")
+        if isinstance(x, dict):
+            stack.extend(x.keys())
+            stack.extend(x.values())
+        elif isinstance(x, list):
+            stack.extend(x)
 
 
 def parse_problem(
@@ -150,8 +240,10 @@ def parse_problem(
     if unknown:
         raise P.err(unknown[0], f"unknown field (allowed: {', '.join(sorted(TOP_KEYS))})")
     name = data.get("name", default_name)
-    if not isinstance(name, str) or not re.match(r"^[A-Za-z0-9_.-]+$", name):
-        raise P.err("name", "must be letters, digits, '_', '-' or '.'")
+    if not isinstance(name, str) or not _FILE_NAME.match(name):
+        why = "" if "name" in data else f" (taken from the file name {name!r}: set name: explicitly)"
+        raise P.err("name", "must be a file-name component of at most 100 letters, digits, '_', '-' or '.', "
+                            f"starting with a letter, digit or '_'{why}")
     states = P.names(data, "states", required=True)
     inputs = P.names(data, "inputs", required=False)
     dup = set(states) & set(inputs)
@@ -388,13 +480,25 @@ class _Ctx:
         for k in ("eps_V", "eps_h"):
             if k in d and d[k] <= 0:
                 raise self.err(f"options.{k}", "must be positive (C1 and C5 need a strict margin)")
-        for k in ("max_iterations", "alternation_rounds", "barrier_rounds"):
-            if k in d and d[k] < 0:
-                raise self.err(f"options.{k}", "must be non-negative")
+        for k, v in d.items():
+            if k in OPTION_BOUNDS:
+                self.bounded(v, OPTION_BOUNDS[k], f"options.{k}")
         vals = {k: (float(v) if OPTION_TYPES[k] == (int, float) else v) for k, v in d.items()}
         if "solver" in vals:
             vals["solver"] = vals["solver"].lower()
         return Options(**vals)
+
+    def bounded(self, v: Any, bounds: tuple[float, float], path: str) -> None:
+        """``v`` within documented bounds: ``lo < v <= hi`` for a float ``lo``, ``lo <= v <= hi`` for an int."""
+        lo, hi = bounds
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.err(path, f"must be a finite number, got {v!r}")
+        if isinstance(lo, int) and not isinstance(v, int):
+            raise self.err(path, f"must be an integer, got {v!r}")
+        ok_lo = v > lo if isinstance(lo, float) else v >= lo
+        if not ok_lo or v > hi:
+            low = f"> {lo:g}" if isinstance(lo, float) else f">= {lo}"
+            raise self.err(path, f"must be {low} and <= {hi:g} (a documented limit), got {v!r}")
 
     def simulate(self, d: Any, n: int) -> dict[str, Any]:
         if not isinstance(d, dict):
@@ -403,6 +507,9 @@ class _Ctx:
         out = dict(d)
         if "horizon" in d and (not isinstance(d["horizon"], (int, float)) or d["horizon"] <= 0):
             raise self.err("simulate.horizon", "must be a positive number")
+        for k, b in SIMULATE_BOUNDS.items():
+            if k in d:
+                self.bounded(d[k], b, f"simulate.{k}")
         if "initial_states" in d:
             try:
                 arr = np.array(d["initial_states"], dtype=float)
@@ -410,5 +517,7 @@ class _Ctx:
                 raise self.err("simulate.initial_states", "must be a list of points") from None
             if arr.ndim != 2 or arr.shape[1] != n:
                 raise self.err("simulate.initial_states", f"each point needs {n} coordinates")
+            if arr.shape[0] > MAX_INITIAL_STATES or not np.all(np.isfinite(arr)):
+                raise self.err("simulate.initial_states", f"at most {MAX_INITIAL_STATES} points of finite numbers")
             out["initial_states"] = arr.tolist()
         return out

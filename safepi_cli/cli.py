@@ -31,15 +31,30 @@ def _console(quiet: bool = False) -> Any:
     return Console(stderr=False, quiet=quiet, highlight=False)
 
 
-def _run(fn: Callable[[], int]) -> None:
-    """Run a command body; turn safepi errors into messages and exit codes."""
+def _run(fn: Callable[[], int], source: Path | None = None) -> None:
+    """Run a command body; turn safepi errors into messages and exit codes.
+
+    ``source``: the file the command reads, named when an input is too large or deep to handle (exit 2).
+    """
     # a Clarabel panic is caught and reported as a solver status; spare the user its Rust backtrace
     os.environ["RUST_BACKTRACE"] = "0"
+    where = f"{source}: " if source is not None else ""
     try:
         code = fn()
     except SafepiError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(exc.exit_code) from None
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        raise typer.Exit(130) from None
+    except (RecursionError, MemoryError, OverflowError) as exc:
+        typer.echo(f"error: {where}input too large or too deeply nested to handle ({type(exc).__name__}: {exc})",
+                   err=True)
+        raise typer.Exit(2) from None
+    except OSError as exc:
+        name = f"{exc.filename}: " if exc.filename else where
+        typer.echo(f"error: {name}{exc.strerror or exc}", err=True)
+        raise typer.Exit(2) from None
     except Exception as exc:  # noqa: BLE001 - the CLI boundary: a bug is reported, not dumped
         if os.environ.get("SAFEPI_DEBUG"):
             raise
@@ -64,6 +79,7 @@ def solve(
     solver: str = typer.Option(None, "--solver", help="clarabel (default), scs or mosek"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress or tables"),
     no_plots: bool = typer.Option(False, "--no-plots", help="do not simulate and draw the figures"),
+    force: bool = typer.Option(False, "--force", help="overwrite an earlier certified result even if this run fails"),
 ) -> None:
     """Solve a problem: write results/<name>/result.json (a certificate) and exit 0 when certified."""
 
@@ -88,7 +104,7 @@ def solve(
                 con.print(f"         note: {note}", soft_wrap=True)
 
         con.print(f"[bold]safepi solve[/bold] {prob.name}: n = {prob.n}, m = {prob.m}, {len(prob.unsafe)} unsafe set(s)")
-        outcome = run_solve(prob, out, progress)
+        outcome = run_solve(prob, out, progress, force=force)
         res = outcome.result
         for row in rows:
             table.add_row(str(row["iteration"]), _fmt(row["int_V"]), _fmt(row["delta"], 3),
@@ -102,7 +118,7 @@ def solve(
         if res.failure is not None and res.failure.suggestion:
             con.print(f"condition {res.failure.condition}: {res.failure.suggestion}")
         con.print(f"wrote {outcome.path} ({outcome.wall:.1f} s, exact verification {outcome.verify_seconds:.2f} s)")
-        if not no_plots and res.iterates:
+        if not no_plots and res.iterates and res.status != "interrupted" and outcome.kept is None:
             _simulate_and_plot(outcome.path, outcome.data, con, tolerate=True)
         if res.status != "certified":
             hint = ""
@@ -111,7 +127,7 @@ def solve(
             typer.echo(f"error: {prob.name}: {res.message}{hint}", err=True)
         return outcome.exit_code
 
-    _run(body)
+    _run(body, problem)
 
 
 def _simulate_and_plot(path: Path, data: dict[str, Any], con: Any, tolerate: bool = False,
@@ -159,6 +175,8 @@ def verify(
     as_json: bool = typer.Option(False, "--json", help="print the report as JSON"),  # noqa: B008
     falsify: int = typer.Option(0, "--falsify", help="also falsify by sampling: N samples per check (YAML claims: 300)"),  # noqa: B008
     seed: int = typer.Option(0, "--seed", help="seed of the falsifier"),  # noqa: B008
+    problem_file: Path = typer.Option(None, "--problem", help="the problem YAML the result must come from "
+                                      "(default: the one it names, looked up beside the result)"),  # noqa: B008
 ) -> None:
     """Prove or refute every certificate in a result file, or check a published claim in a problem YAML.
 
@@ -183,7 +201,8 @@ def verify(
             from .result import read_result
             from .verify import verify_result
 
-            rep = verify_result(read_result(result), final_only=final, tier=tier, falsify=falsify, seed=seed)
+            rep = verify_result(read_result(result), final_only=final, tier=tier, falsify=falsify, seed=seed,
+                                result_path=result, problem_path=problem_file)
             title = f"verification of {result}"
         if as_json:
             typer.echo(json.dumps(rep.to_json(), indent=1))
@@ -196,7 +215,7 @@ def verify(
             t.add_column(col)
         for c in rep.checks:
             colour = "green" if c.ok else "red"
-            t.add_row("claim" if c.iterate < 0 else str(c.iterate), c.id, c.name, f"[{colour}]{c.tier}[/{colour}]",
+            t.add_row(("file" if c.id == "file" else "claim") if c.iterate < 0 else str(c.iterate), c.id, c.name, f"[{colour}]{c.tier}[/{colour}]",
                       f"{c.margin:.3g}", c.detail if not c.ok else c.claim)
         con.print(t)
         for s in rep.notes:
@@ -211,7 +230,7 @@ def verify(
         con.print(f"{'all claims hold' if rep.ok else 'SOME CLAIMS FAIL'} ({rep.seconds:.2f} s)")
         return 0 if rep.ok else 1
 
-    _run(body)
+    _run(body, result)
 
 
 @app.command()
@@ -223,13 +242,17 @@ def plot(
     """Draw the figures of a result (simulating it first, and storing that, when it holds no simulation)."""
 
     def body() -> int:
-        from .result import read_result
+        from .errors import InputError
+        from .result import final_of, read_result
 
         data = read_result(result)
+        if data.get("final") != final_of(data.get("iterates") or []):
+            raise InputError(f"{result}: 'final' is not a copy of the last iterate: the file was edited "
+                             "(run `safepi verify` on it)")
         _simulate_and_plot(result, data, _console(quiet), out_dir=out)
         return 0
 
-    _run(body)
+    _run(body, result)
 
 
 @app.command()
@@ -254,7 +277,7 @@ def batch(
             typer.echo(f"missed: {s}", err=True)
         return 1 if check and not res.ok else 0
 
-    _run(body)
+    _run(body, directory)
 
 
 def main() -> None:  # pragma: no cover - console entry

@@ -30,3 +30,9 @@ class InfeasibleError(SafepiError):
 
 class SolverFailure(SafepiError):
     """The numerical solver failed (crash, numerical error) and no fallback worked."""
+
+
+class OutputError(SafepiError):
+    """A result or figure could not be written (exit code 2): the message names the path."""
+
+    exit_code = 2

@@ -7,16 +7,19 @@ rewritten atomically after each certified iterate, so a run that fails late keep
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .errors import InputError
+from .errors import InputError, OutputError
+from .interrupt import InterruptFlag, sigint_flag
 from .poly import quadratic_form
+from .precheck import check_problem
 from .result import ProblemData, iterate_to_json, problem_data, problem_to_json, result_to_json, write_json_atomic
 from .scaling import Scaling
-from .spec import Problem
+from .spec import Problem, ensure_source
 from .synthesis import Iterate, Progress, Synthesis, SynthesisResult, safe_set_size
 from .verify import check_iterate
 
@@ -32,18 +35,21 @@ class SolveOutcome:
     verify_seconds: float = 0.0
     wall: float = 0.0
 
+    kept: Path | None = None  # an earlier certified result this run did not replace
+
     @property
     def exit_code(self) -> int:
-        return 0 if self.result.status == "certified" else 1
+        """0 certified, 130 interrupted (Ctrl-C), 1 otherwise."""
+        return {"certified": 0, "interrupted": 130}.get(self.result.status, 1)
 
 
 class _Keeper:
     """Maps each iterate back to the problem's coordinates, verifies it exactly, keeps it, rewrites the file."""
 
     def __init__(self, problem: Problem, pd: ProblemData, path: Path, scaling: Scaling,
-                 progress: Progress | None) -> None:
+                 progress: Progress | None, interrupt: InterruptFlag) -> None:
         self.problem, self.pd, self.path, self.scaling = problem, pd, path, scaling
-        self.progress = progress
+        self.progress, self.interrupt = progress, interrupt
         self.iterates: list[Iterate] = []
         self.encoded: list[dict[str, Any]] = []
         self.rejections: list[str] = []
@@ -51,6 +57,7 @@ class _Keeper:
 
     def __call__(self, it_z: Iterate) -> bool:
         """Accept (verify, keep, write) an iterate solved in z; False when exact verification rejects it."""
+        self.interrupt.check()  # nothing solved after a Ctrl-C is kept, even if the interrupt was swallowed
         it = self.scaling.iterate_to_x(it_z)
         if not self.scaling.identity:  # the synthesis measured these in z
             self._measure_in_x(it)
@@ -97,26 +104,75 @@ class _Keeper:
             it.intervention = float(quadratic_form(it.u_safe, self.problem.R).integral_box(dom))
 
     def write(self, res: SynthesisResult) -> dict[str, Any]:
-        data = result_to_json(self.problem, res, self.encoded)
-        write_json_atomic(self.path, data)
+        data = result_to_json(self.problem, res, self.encoded, self.path.parent)
+        try:
+            write_json_atomic(self.path, data)
+        except OSError as exc:
+            raise OutputError(f"{self.path}: cannot write the result: {exc.strerror or exc}") from None
         return data
 
 
-def solve(problem: Problem, out_dir: str | Path, progress: Progress | None = None) -> SolveOutcome:
-    """Run the synthesis, verifying and writing each iterate as it is certified."""
+def _protected(path: Path) -> dict[str, Any] | None:
+    """The result at ``path`` when it holds certified iterates (a run must not replace it with less)."""
+    from .result import read_result
+
+    if not path.is_file():
+        return None
+    try:
+        old = read_result(path)
+    except InputError:
+        return None
+    return old if old.get("status") in ("certified", "no_cost_bound") and old.get("iterates") else None
+
+
+def solve(problem: Problem, out_dir: str | Path, progress: Progress | None = None, force: bool = False) -> SolveOutcome:
+    """Run the synthesis, verifying and writing each iterate as it is certified.
+
+    The result goes to ``out_dir/<name>/result.json``. When that file already holds a certified result (and not
+    ``force``), the run writes ``result.new.json`` beside it and replaces the old file only if it ends with the
+    same or a better status (certified). A first Ctrl-C ends the run at its last certified iterate with status
+    ``interrupted`` (exit code 130).
+    """
     t0 = time.perf_counter()
-    path = Path(out_dir) / problem.name / "result.json"
+    ensure_source(problem)
+    check_problem(problem)
+    final_path = Path(out_dir) / problem.name / "result.json"
+    old = None if force else _protected(final_path)
+    path = final_path.with_name("result.new.json") if old is not None else final_path
     scaling = Scaling.for_problem(problem)
-    keeper = _Keeper(problem, problem_data_of(problem), path, scaling, progress)
     solved = problem if scaling.identity else scaling.problem_to_z(problem)
-    synth = Synthesis(solved)
-    res = synth.run(accept=keeper)
+    with sigint_flag() as flag:
+        keeper = _Keeper(problem, problem_data_of(problem), path, scaling, progress, flag)
+        synth = Synthesis(solved)
+        try:
+            res = synth.run(accept=keeper)
+            flag.check()
+        except KeyboardInterrupt:
+            n = len(keeper.iterates)
+            res = SynthesisResult(keeper.iterates, "interrupted",
+                                  f"interrupted (Ctrl-C): kept the {n} iterate(s) certified before it" if n else
+                                  "interrupted (Ctrl-C) before any iterate was certified",
+                                  initial_policy_source="given" if problem.initial_policy else "lqr")
     res = dataclasses.replace(res, iterates=list(keeper.iterates), notes=list(res.notes) + keeper.rejections,
                               stats=dict(synth.B.stats, verify=round(keeper.verify_seconds, 4)))
     if not scaling.identity:
         res.notes.append(f"solved in scaled states z = x / d with d = {list(scaling.d)} (powers of two: exact)")
+    kept = None
+    if old is not None:
+        if res.status == "certified" or res.status == old.get("status"):
+            res.notes.append(f"replaced the earlier {old.get('status')} result in {final_path}")
+        else:
+            kept = final_path
+            res.notes.append(f"kept the earlier {old.get('status')} result {final_path} (this run ended "
+                             f"{res.status}); this run's result is {path}; use --force to overwrite")
     data = keeper.write(res)
-    return SolveOutcome(problem, res, path, data, keeper.verify_seconds, time.perf_counter() - t0)
+    if old is not None and kept is None:
+        try:
+            os.replace(path, final_path)
+        except OSError as exc:
+            raise OutputError(f"{final_path}: cannot write the result: {exc.strerror or exc}") from None
+        path = final_path
+    return SolveOutcome(problem, res, path, data, keeper.verify_seconds, time.perf_counter() - t0, kept)
 
 
 def problem_data_of(problem: Problem) -> ProblemData:

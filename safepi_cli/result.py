@@ -121,7 +121,12 @@ def cert_to_json(c: CertRecord) -> dict[str, Any]:
     }
 
 
-def problem_to_json(P: Problem) -> dict[str, Any]:
+#: keys of the problem section that say where it came from; the rest is what its YAML parses into
+PROVENANCE_KEYS = ("file", "file_from_result", "sha256", "source")
+
+
+def problem_to_json(P: Problem, result_dir: str | Path | None = None) -> dict[str, Any]:
+    """The problem section; ``result_dir``: where the result is written (to record the YAML's path from there)."""
     def semiset(S: Any) -> Any:
         return None if S is None else {"text": list(S.text), "polys": [poly_to_json(p) for p in S.polys]}
 
@@ -129,7 +134,10 @@ def problem_to_json(P: Problem) -> dict[str, Any]:
         "name": P.name,
         "description": P.description,
         "file": P.path,
+        "file_from_result": _relative(P.path, result_dir),
         "sha256": P.sha256,
+        # the YAML text itself: verify re-parses it and compares it with every field below
+        "source": P.source,
         "states": list(P.states),
         "inputs": list(P.inputs),
         "dynamics_text": P.dynamics_text,
@@ -146,6 +154,12 @@ def problem_to_json(P: Problem) -> dict[str, Any]:
         "plot": P.plot,
         "expect": P.expect,
     }
+
+
+def _relative(path: str, result_dir: str | Path | None) -> str | None:
+    if not path or result_dir is None or not Path(path).exists():
+        return None
+    return os.path.relpath(Path(path).resolve(), Path(result_dir).resolve())
 
 
 def iterate_to_json(it: Iterate) -> dict[str, Any]:
@@ -170,13 +184,14 @@ def _finite(x: float | None) -> float | str | None:
     return x if np.isfinite(x) else "inf"
 
 
-def result_to_json(P: Problem, res: SynthesisResult, encoded: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+def result_to_json(P: Problem, res: SynthesisResult, encoded: list[dict[str, Any]] | None = None,
+                   result_dir: str | Path | None = None) -> dict[str, Any]:
     """The whole result file; ``encoded``: iterates already encoded (and verified) by the caller."""
     opts = {k: getattr(P.options, k) for k in P.options.__dataclass_fields__}
     out: dict[str, Any] = {
         "schema": SCHEMA,
         "safepi_version": __version__,
-        "problem": problem_to_json(P),
+        "problem": problem_to_json(P, result_dir),
         "settings": {**opts, "initial_policy_source": res.initial_policy_source},
         "status": res.status,
         "message": res.message,
@@ -186,15 +201,17 @@ def result_to_json(P: Problem, res: SynthesisResult, encoded: list[dict[str, Any
     if res.stats:
         # every SOS program of the run, kept or not (seconds; not part of the reproducible numbers)
         out["timing"] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in res.stats.items()}
-    fin = res.final
-    out["final"] = None if fin is None else {
-        "index": fin.index,
-        "V": poly_to_json(fin.V),
-        "policy": None if fin.policy is None else [poly_to_json(p) for p in fin.policy],
-        "barrier": poly_to_json(fin.h),
-        "delta": float(fin.delta),
-    }
+    out["final"] = final_of(out["iterates"])
     return out
+
+
+def final_of(iterates: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The ``final`` section: a copy of the last iterate's policy, V, barrier and delta (verify checks it is)."""
+    if not iterates:
+        return None
+    last = iterates[-1]
+    return {"index": last.get("index"), "V": last.get("V"), "policy": last.get("policy"), "barrier": last.get("h"),
+            "delta": last.get("delta")}
 
 
 def write_json_atomic(path: str | Path, data: Any) -> None:
@@ -216,14 +233,27 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
 def read_result(path: str | Path) -> dict[str, Any]:
     """Read a result file; raises :class:`InputError` when it is not a safepi result."""
     p = Path(path)
+
     def no_constant(name: str) -> Any:
         raise ValueError(f"non-finite number {name} is not allowed")
 
+    def finite_float(text: str) -> float:
+        v = float(text)
+        if not np.isfinite(v):
+            raise ValueError(f"number {text[:40]} is out of the range of a float")
+        return v
+
+    def bounded_int(text: str) -> int:
+        if len(text.lstrip("-")) > 308:
+            raise ValueError(f"integer of {len(text)} digits is out of the range of a float")
+        return int(text)
+
     try:
-        data = json.loads(p.read_text(encoding="utf-8"), parse_constant=no_constant)
+        data = json.loads(p.read_text(encoding="utf-8"), parse_constant=no_constant, parse_float=finite_float,
+                          parse_int=bounded_int)
     except OSError as exc:
-        raise InputError(f"{p}: cannot read: {exc.strerror}") from None
-    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
+        raise InputError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # JSONDecodeError is a ValueError
         raise InputError(f"{p}: not valid JSON: {exc}") from None
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
         raise InputError(f"{p}: schema: expected {SCHEMA!r}, got {data.get('schema') if isinstance(data, dict) else None!r}")

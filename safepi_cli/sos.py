@@ -642,6 +642,8 @@ class SOSProgram:
         except (KeyboardInterrupt, SystemExit):
             raise
         except BaseException as exc:  # noqa: BLE001 - pyo3 PanicException is a BaseException
+            if "KeyboardInterrupt" in str(exc):  # Ctrl-C inside a Rust callback comes back as a panic
+                raise KeyboardInterrupt from None
             res.status, res.message = _exception_status(exc), f"{type(exc).__name__}: {exc}"
             res.compile_time = time.perf_counter() - t1
             return res

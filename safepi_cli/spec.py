@@ -161,6 +161,15 @@ def problem_from_text(text: str, where: str, default_name: str = "problem",
     return prob
 
 
+def ensure_source(problem: Problem) -> None:
+    """Give a problem built from a mapping a YAML text (and its sha256) that parses back into it."""
+    import yaml
+
+    if not problem.source:
+        problem.source = yaml.safe_dump(problem.raw, sort_keys=False, allow_unicode=True)
+        problem.sha256 = hashlib.sha256(problem.source.encode("utf-8")).hexdigest()
+
+
 def read_yaml(path: str | Path) -> tuple[Any, bytes]:
     """Read a YAML file with the strict loader; returns (data, the file's bytes)."""
     p = Path(path)

@@ -21,6 +21,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from fractions import Fraction
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -456,8 +457,9 @@ def check_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | No
 
 
 def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "exact", falsify: int = 0,
-                  seed: int = 0) -> Report:
-    """Verify every iterate of a result dict (or the final one only).
+                  seed: int = 0, result_path: str | Path | None = None,
+                  problem_path: str | Path | None = None) -> Report:
+    """Verify a result dict: its binding to the problem YAML, every iterate (or the final one), its fields.
 
     Parameters
     ----------
@@ -471,6 +473,10 @@ def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "e
         When positive, also run the sampling falsifier with this many samples per check.
     seed : int
         Seed of the falsifier.
+    result_path : path, optional
+        Where the result file is (the YAML it names is looked up relative to it first).
+    problem_path : path, optional
+        The problem YAML to bind to (default: the one the result names; see :mod:`safepi_cli.binding`).
 
     Raises
     ------
@@ -480,9 +486,15 @@ def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "e
     t0 = time.perf_counter()
     if not isinstance(data.get("problem"), dict) or not isinstance(data.get("iterates"), list):
         raise InputError("result file: 'problem' must be a mapping and 'iterates' a list")
+    from .binding import check_fields, check_source
+
     pd = problem_data(data["problem"])
     its = data["iterates"]
     rep = Report()
+    bound = check_source(data, Path(result_path) if result_path else None,
+                         Path(problem_path) if problem_path else None)
+    rep.checks += bound.checks
+    rep.notes += bound.notes
     if not its:
         rep.notes.append("the result holds no certified iterate: nothing is proven")
     chosen = range(len(its))
@@ -490,10 +502,13 @@ def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "e
         chosen = range(len(its) - 1, len(its))
     if tier == "numeric":
         rep.notes.append("tier numeric: floating-point residual and eigenvalue checks only - not a proof")
+    last_ok = False
     for i in chosen:
         checks = check_iterate(pd, its[i], its[i - 1] if i > 0 else None, tier)
         rep.checks += checks
         rep.statements += statements(pd, its[i], checks, pd.unsafe_text)
+        last_ok = all(c.ok for c in checks)
+    rep.checks += check_fields(data, bool(its) and last_ok)
     if falsify > 0 and its:
         ces, summ = falsify_result(data, falsify, seed, final_only)
         rep.counterexamples += ces

@@ -39,6 +39,11 @@ def _cli(*args: str) -> tuple[int, str]:
 
 
 def _write(tmp_path: Path, data: dict, name: str = "result.json") -> Path:
+    """Write a (tampered) result as a careful forger would: with 'final' made a copy of the edited last iterate."""
+    from safepi_cli.result import final_of
+
+    if isinstance(data.get("iterates"), list) and "final" in data:
+        data = dict(data, final=final_of(data["iterates"]))
     p = tmp_path / name
     p.write_text(json.dumps(data))
     return p
@@ -147,8 +152,9 @@ def test_changed_dynamics_breaks_the_certificates(example1: tuple[Path, dict], t
     k = f2["monomials"].index([2, 1])  # x1^2 x2 in x2' = -x1 + x2 + x1^2 x2
     f2["coefficients"][k] = 1.5
     failed = _failed(_write(tmp_path, d))
+    assert "file" in failed  # the stored problem is no longer what the YAML parses into
     assert failed & {"C2", "C4"}
-    assert failed <= {"C2", "C4"}  # C1, C5, C6 do not involve the dynamics
+    assert failed <= {"C2", "C4", "file"}  # C1, C5, C6 do not involve the dynamics
 
 
 def test_gram_perturbation_that_projection_repairs_still_verifies(example1: tuple[Path, dict], tmp_path: Path) -> None:

@@ -162,10 +162,10 @@ def check_fields(data: dict[str, Any], last_ok: bool) -> list[CertCheck]:
         why = f"unknown status {status!r}"
     elif status in ("certified", "no_cost_bound") and not its:
         why = f"status {status!r} but the file holds no certified iterate"
-    elif status == "certified" and not last_ok:
-        why = "status 'certified' but the last iterate does not verify"
     elif status == "certified" and has_v and delta != 0:
         why = f"status 'certified' but the final delta is {delta!r} > 0 (no cost bound)"
+    elif status == "certified" and not last_ok:
+        why = "status 'certified' but the last iterate does not verify"
     out.append(_check("status", f"status {status!r} follows from the proven claims", why))
     pd = problem_data(data["problem"])
     dom = [tuple(Fraction(v) for v in row) for row in (data["problem"].get("domain") or [[-1, 1]] * pd.n)]

@@ -13,9 +13,10 @@ Checks (seeded, ``n`` samples each):
   (minimize dh/dt subject to ``h = 0``);
 * **value** — ``V(x) >= 0`` on samples of the box and of the safe set (C1);
 * **decrease** — ``dV/dt <= -q - u'Ru + delta`` on samples of the safe set (C2), refined by SLSQP;
-* **simulation** — fixed-step RK4 from sampled safe-set points: ``h(x(t)) >= 0``, no unsafe set entered,
-  and (when delta = 0) the realized cost ``J_T(x0) <= V(x0)``; a violation is confirmed with a step
-  four times smaller before it is reported.
+* **simulation** — CVODES (adaptive BDF, :mod:`safepi_cli.integrate`) from sampled safe-set points:
+  ``h(x(t)) >= 0``, no unsafe set entered, and (when delta = 0) the realized cost ``J_T(x0) <= V(x0)``; a
+  violation is confirmed by re-integrating with tighter tolerances on a finer grid, and the reached state is
+  checked in exact arithmetic, before it is reported.
 
 Pointwise counterexamples are confirmed in exact rational arithmetic at the (binary rational) point.
 """
@@ -32,7 +33,7 @@ import numpy as np
 
 from .poly import Poly, lie_derivative, monomial_matrix, quadratic_form
 
-BLOWUP = 1e8
+ESCAPE = 1e3  # trajectories are frozen beyond ESCAPE times the size of the box: they have escaped
 MAX_PER_KIND = 3  # simulation counterexamples shown per violated inequality
 
 
@@ -381,53 +382,50 @@ def check_value(s: Subject, safe: np.ndarray, n: int, rng: np.random.Generator, 
     return out, summ
 
 
-def _rk4(F: Any, C: Any, X0: np.ndarray, T: float, dt: float, hooks: list[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Integrate ``x' = F(x)``, ``J' = C(x)``; returns final J, a blow-up flag and per-hook minima over time."""
-    X = X0.copy()
-    J = np.zeros(X.shape[0])
-    alive = np.ones(X.shape[0], dtype=bool)
-    mins = [h(X) for h in hooks]
-    steps = int(np.ceil(T / dt))
-    for _ in range(steps):
-        Xa = X[alive]
-        if Xa.shape[0] == 0:
-            break
-        k1 = F(Xa)
-        k2 = F(Xa + 0.5 * dt * k1)
-        k3 = F(Xa + 0.5 * dt * k2)
-        k4 = F(Xa + dt * k3)
-        c1, c2, c3, c4 = C(Xa), C(Xa + 0.5 * dt * k1), C(Xa + 0.5 * dt * k2), C(Xa + dt * k3)
-        X[alive] = Xa + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        J[alive] += dt / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
-        bad = ~np.all(np.isfinite(X), axis=1) | (np.abs(X).max(axis=1) > BLOWUP)
-        alive &= ~bad
-        for i, h in enumerate(hooks):
-            vals = np.full(X.shape[0], np.inf)
-            vals[alive] = h(X[alive])
-            mins[i] = np.minimum(mins[i], vals)
-    return J, ~alive, np.array(mins)
+def _trajectory_stats(loop: Any, X0: np.ndarray, hooks: list[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Integrate from every x0: final cost J, escaped flags, per-hook minima over the grid and where they occur."""
+    from .integrate import integrate
+
+    N = X0.shape[0]
+    J, escaped = np.zeros(N), np.zeros(N, dtype=bool)
+    mins = np.full((len(hooks), N), np.inf)
+    argmin = [np.zeros((N, X0.shape[1])) for _ in hooks]
+    for i, x0 in enumerate(X0):
+        X, cost, outcome, _ = integrate(loop, x0)
+        J[i], escaped[i] = cost[-1], outcome != "ok"
+        for k, h in enumerate(hooks):
+            vals = h(X)
+            t = int(np.argmin(vals))
+            mins[k, i], argmin[k][i] = vals[t], X[t]
+    return J, escaped, mins, argmin
 
 
-def check_simulation(s: Subject, safe: np.ndarray, k: int, rng: np.random.Generator, dt: float = 0.01) -> tuple[list[Counterexample], list[str]]:
-    """RK4 from sampled safe-set points: stay in {h >= 0}, never enter an unsafe set, J_T(x0) <= V(x0)."""
+def check_simulation(s: Subject, safe: np.ndarray, k: int, rng: np.random.Generator,
+                     points: int = 400) -> tuple[list[Counterexample], list[str]]:
+    """CVODES (BDF) from sampled safe-set points: stay in {h >= 0}, never enter an unsafe set, J_T(x0) <= V(x0).
+
+    A suspected violation is re-integrated with tighter tolerances on a four times finer grid, and a state
+    outside the safe set (or inside an unsafe set) is confirmed in exact rational arithmetic at the reached
+    point; only confirmed violations are counterexamples.
+    """
+    from .integrate import DEFAULT_TOL, poly_loop
+
     out: list[Counterexample] = []
     summ: list[str] = []
     if s.F is None or s.h is None or safe.shape[0] == 0:
         return out, summ
     X0 = safe[rng.choice(safe.shape[0], min(k, safe.shape[0]), replace=False)]
-    Ff = _field_eval([p.to_float() if p.is_exact else p for p in s.F])
-    cost = _Eval(s.cost) if s.cost is not None else (lambda X: np.zeros(np.atleast_2d(X).shape[0]))
     H = _Eval(s.h)
     unsafe_depth = []
     for S in s.unsafe:
         ev = [_Eval(p) for p in S]
         unsafe_depth.append(lambda X, ev=ev: -np.min(np.column_stack([e(X) for e in ev]), axis=1))  # < 0 inside
     hooks = [H] + unsafe_depth
-
-    def run(X: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return _rk4(Ff, cost, X, s.horizon, step, hooks)
-
-    J, blown, mins = run(X0, dt)
+    grid = np.linspace(0.0, s.horizon, points + 1)
+    # far outside everything the claims refer to: a trajectory there has escaped (frozen, not integrated on)
+    bound = ESCAPE * max(1.0, float(np.max(np.abs(np.array(s.box, dtype=float)))))
+    loop = poly_loop("falsify", s.F, s.cost, grid, bound)
+    J, blown, mins, _ = _trajectory_stats(loop, X0, hooks)
     hscale = 1e-7 * (1 + float(np.max(np.abs(H.p.coefs))))
     suspects = set(np.nonzero(mins[0] < -hscale)[0].tolist())
     for j in range(len(s.unsafe)):
@@ -437,33 +435,42 @@ def check_simulation(s: Subject, safe: np.ndarray, k: int, rng: np.random.Genera
     if cost_ok:
         excess = J - Vv
         suspects |= set(np.nonzero((excess > 1e-6 * (1 + np.abs(Vv))) & ~blown)[0].tolist())
-    summ.append(f"simulation: {X0.shape[0]} RK4 trajectories (dt = {dt:g}, T = {s.horizon:g}): min h(x(t)) = "
-                f"{float(np.min(mins[0])):.3g}" + (f", max J_T - V(x0) = {float(np.max(excess[~blown], initial=-np.inf)):.3g}"
-                                                    if cost_ok else "") + (f", {int(blown.sum())} escaped" if blown.any() else ""))
+    found: list[Counterexample] = []
+    if suspects:
+        idx = np.array(sorted(suspects))
+        tight = poly_loop("falsify_tight", s.F, s.cost, np.linspace(0.0, s.horizon, 4 * points + 1), bound,
+                          tol=DEFAULT_TOL * 1e-3)
+        J2, blown2, mins2, at2 = _trajectory_stats(tight, X0[idx], hooks)
+        for t, i in enumerate(idx):
+            x0 = X0[i].tolist()
+            hit = [j for j in range(len(s.unsafe)) if mins2[1 + j, t] < 0
+                   and all(_exact_value(p, at2[1 + j][t]) >= 0 for p in s.unsafe[j])]
+            if hit:
+                j = hit[0]
+                found.append(Counterexample(s.where, "simulation", f"the trajectory from x0 avoids unsafe set {j + 1}",
+                                            x0, float(mins2[1 + j, t]),
+                                            f"it enters unsafe set {j + 1} ({s.unsafe_text[j]})", j))
+                continue
+            if mins2[0, t] < -hscale and _exact_value(s.h, at2[0][t]) < 0:
+                found.append(Counterexample(s.where, "simulation", "h(x(t)) >= 0 along the trajectory from x0 (invariance)",
+                                            x0, float(mins2[0, t]), f"min over t of h(x(t)) = {mins2[0, t]:.6g} < 0"))
+                continue
+            if cost_ok and not blown2[t]:
+                ex = float(J2[t] - Vv[i])
+                if ex > 1e-6 * (1 + abs(float(Vv[i]))):
+                    found.append(Counterexample(s.where, "simulation", "J(x0) <= V(x0) (cost bound)", x0, ex,
+                                                f"realized cost J_T = {J2[t]:.8g} > V(x0) = {Vv[i]:.8g}"))
+    line = (f"simulation: {X0.shape[0]} CVODES (BDF, tolerance {DEFAULT_TOL:g}) trajectories over T = {s.horizon:g}: "
+            f"min h(x(t)) = {float(np.min(mins[0])):.3g}")
+    if cost_ok and (~blown).any():
+        line += f", max J_T - V(x0) = {float(np.max(excess[~blown])):.3g}"
+    if blown.any():
+        line += f"; {int(blown.sum())} left |x| <= {bound:g} or failed to integrate"
+    if suspects:
+        line += f"; {len(suspects)} suspected violation(s), {len(found)} confirmed at tighter tolerance"
+    summ.append(line)
     if not cost_ok and s.V is not None and s.delta > 0:
         summ.append(f"simulation: delta = {s.delta:.3g} > 0: no cost bound to compare with")
-    if not suspects:
-        return out, summ
-    idx = np.array(sorted(suspects))
-    J2, blown2, mins2 = run(X0[idx], dt / 4)  # confirm with a finer step
-    found: list[Counterexample] = []
-    for t, i in enumerate(idx):
-        x0 = X0[i].tolist()
-        hit = [j for j in range(len(s.unsafe)) if mins2[1 + j, t] < 0]
-        if hit:
-            j = hit[0]
-            found.append(Counterexample(s.where, "simulation", f"the trajectory from x0 avoids unsafe set {j + 1}", x0,
-                                      float(mins2[1 + j, t]), f"it enters unsafe set {j + 1} ({s.unsafe_text[j]})", j))
-            continue
-        if mins2[0, t] < -hscale:
-            found.append(Counterexample(s.where, "simulation", "h(x(t)) >= 0 along the trajectory from x0 (invariance)", x0,
-                                      float(mins2[0, t]), f"min over t of h(x(t)) = {mins2[0, t]:.6g} < 0"))
-            continue
-        if cost_ok and not blown2[t]:
-            ex = float(J2[t] - Vv[i])
-            if ex > 1e-6 * (1 + abs(float(Vv[i]))):
-                found.append(Counterexample(s.where, "simulation", "J(x0) <= V(x0) (cost bound)", x0, ex,
-                                          f"realized cost J_T = {J2[t]:.8g} > V(x0) = {Vv[i]:.8g}"))
     kinds: dict[str, list[Counterexample]] = {}
     for c in found:
         kinds.setdefault(c.inequality, []).append(c)

@@ -342,3 +342,52 @@ def test_ctrl_c_ends_at_the_last_certified_iterate(tmp_path: Path) -> None:
     assert data["iterates"][-1]["index"] < 7  # the uninterrupted run certifies iterates 0..7
     code, rep = _verify(res)
     assert code == 0, rep
+
+
+# ---------------------------------------------------------------- the falsifier
+
+
+STIFF = """name: stiff4
+description: a linear chain with a stiff mode (eigenvalue -4000)
+states: [x1, x2, x3, x4]
+inputs: []
+dynamics: {x1: -x1 + x2, x2: -x2 + x3, x3: -x3 + x4, x4: -4000*x4}
+unsafe:
+  - (x1 - 3)**2 + x2**2 + x3**2 + x4**2 <= 0.25
+initial_set: x1**2 + x2**2 + x3**2 + x4**2 <= 0.25
+domain: [[-2, 2], [-2, 2], [-2, 2], [-2, 2]]
+degrees: {value: 2, barrier: 2}
+simulate: {horizon: 5}
+"""
+
+
+def test_falsifier_raises_no_false_alarm_on_a_stiff_proven_system(tmp_path: Path) -> None:
+    """Fixed-step RK4 (dt = 0.01) is unstable for an eigenvalue of -4000: it reported h ~ -2e7 'counterexamples'."""
+    from safepi_cli.pipeline import solve
+    from safepi_cli.spec import load_problem
+
+    out = solve(load_problem(_yaml(tmp_path, STIFF, "stiff4.yaml")), tmp_path / "out")
+    assert out.result.status == "certified"
+    code, rep = _verify(out.path, "--falsify", "64")
+    assert code == 0 and rep["counterexamples"] == []
+    sim = [s for s in rep["falsification"] if "simulation:" in s]
+    assert sim and "CVODES" in sim[0] and "min h(x(t)) = -" not in sim[0] and "confirmed" not in sim[0]
+
+
+def test_falsifier_confirms_a_real_invariance_violation() -> None:
+    """x' = x leaves {1 - x^2 >= 0}: from x0 the minimum of h over [0, T] is 1 - (x0 e^T)^2 (closed form)."""
+    import math
+
+    import numpy as np
+
+    from safepi_cli.falsify import Subject, check_simulation
+    from safepi_cli.poly import Poly
+
+    x = Poly.variable(("x",), "x")
+    s = Subject(("x",), [x], 1 - x * x, None, None, 0.0, [[x - 1000.0]], ["x >= 1000"], [(-1.0, 1.0)], horizon=3.0)
+    safe = np.array([[0.5], [-0.25], [0.75]])
+    ces, summ = check_simulation(s, safe, 3, np.random.default_rng(0))
+    assert len(ces) == 3 and "3 confirmed" in summ[0]
+    for c in ces:
+        assert c.inequality.startswith("h(x(t)) >= 0")
+        assert c.value == pytest.approx(1 - (c.point[0] * math.exp(3.0)) ** 2, rel=1e-7)

@@ -1,0 +1,93 @@
+"""The closed-loop integrator: CasADi CVODES (adaptive BDF, so stiff closed loops are integrated correctly).
+
+One loop ``x' = F(x)`` with a running cost ``c' = r(x)`` is built once as a CasADi integrator over a time grid
+and evaluated from one or many initial states. The state is frozen where ``|x| > bound``: a finite-time
+blow-up becomes a recorded outcome ("escaped"), not a crash or an overflow.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .poly import Poly
+
+DEFAULT_TOL = 1e-10
+
+
+@dataclass
+class Loop:
+    """One closed loop, built once: an integrator over the whole grid and a one-step fallback."""
+
+    name: str
+    full: Any
+    step: Any
+    n: int
+    grid: np.ndarray
+    bound: float
+
+
+def build_loop(name: str, x: Any, rhs: Any, cost: Any, grid: np.ndarray, bound: float,
+               tol: float = DEFAULT_TOL) -> Loop:
+    """A CVODES integrator of ``x' = rhs(x)``, ``c' = cost(x)`` with outputs at ``grid[1:]``.
+
+    ``x`` is a CasADi SX symbol (n x 1), ``rhs`` and ``cost`` CasADi expressions in it.
+    """
+    import casadi as ca
+
+    n = int(x.shape[0])
+    c = ca.SX.sym("c")
+    running = ca.sumsqr(x) <= bound**2
+    ode = ca.if_else(running, ca.vertcat(rhs, cost), ca.SX.zeros(n + 1, 1))
+    dae = {"x": ca.vertcat(x, c), "ode": ode}
+    opts = {"reltol": tol, "abstol": tol, "max_num_steps": 50000, "disable_internal_warnings": True}
+    grid = np.asarray(grid, dtype=float)
+    full = ca.integrator(f"loop_{name}", "cvodes", dae, 0.0, grid[1:], opts)
+    step = ca.integrator(f"step_{name}", "cvodes", dae, 0.0, [grid[1] - grid[0]], opts)
+    return Loop(name, full, step, n, grid, bound)
+
+
+def poly_loop(name: str, F: list[Poly], cost: Poly | None, grid: np.ndarray, bound: float,
+              tol: float = DEFAULT_TOL) -> Loop:
+    """:func:`build_loop` for a polynomial vector field and running cost."""
+    import casadi as ca
+
+    n = len(F)
+    x = ca.SX.sym("x", n)
+    rhs = ca.vertcat(*[(p.to_float() if p.is_exact else p).to_casadi(x) for p in F])
+    c = (cost.to_float() if cost.is_exact else cost).to_casadi(x) if cost is not None else ca.SX(0)
+    return build_loop(name, x, rhs, c, grid, bound, tol)
+
+
+def integrate(loop: Loop, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, str, str]:
+    """Integrate from x0: (states (K, n), accumulated cost (K,), outcome, message) on the loop's grid.
+
+    Outcomes: ``ok``, ``diverged`` (left ``|x| <= bound``), ``integrator_failed`` (the trajectory is kept up to
+    the failure).
+    """
+    z0 = np.concatenate([np.asarray(x0, dtype=float), [0.0]])
+    nsteps = loop.grid.shape[0] - 1
+    try:
+        Z = np.vstack([z0, np.array(loop.full(x0=z0)["xf"]).T])
+        outcome, msg = "ok", ""
+    except RuntimeError:
+        rows = [z0]
+        outcome, msg = "integrator_failed", "CVODES failed"
+        for k in range(nsteps):
+            try:
+                rows.append(np.array(loop.step(x0=rows[-1])["xf"]).reshape(-1))
+            except RuntimeError:
+                msg = f"CVODES failed at step {k + 1} of {nsteps}"
+                break
+        Z = np.array(rows)
+    X = Z[:, :-1]
+    if outcome == "ok" and np.linalg.norm(X[-1]) >= loop.bound * (1 - 1e-9):
+        outcome, msg = "diverged", f"left |x| <= {loop.bound:g}"
+    return X, Z[:, -1], outcome, msg
+
+
+def integrate_many(loop: Loop, X0: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, str, str]]:
+    """:func:`integrate` from every row of X0."""
+    return [integrate(loop, x0) for x0 in np.atleast_2d(X0)]

@@ -12,6 +12,7 @@ small SOS programs); SCS and MOSEK go through cvxpy, imported lazily.
 from __future__ import annotations
 
 import math
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -700,6 +701,31 @@ def _exception_status(exc: BaseException) -> str:
     return "solver_crash"
 
 
+def _interruptible(fn: Any) -> Any:
+    """Call a solver that releases the GIL in a worker thread, so that Ctrl-C reaches the main thread at once.
+
+    (A Python signal handler only runs between bytecodes: during a minute-long Rust solve it would wait for
+    the solve to end.) On KeyboardInterrupt the worker is abandoned; it dies with the process.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return fn()
+    box: dict[str, Any] = {}
+
+    def work() -> None:
+        try:
+            box["out"] = fn()
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+            box["exc"] = exc
+
+    th = threading.Thread(target=work, name="safepi-solver", daemon=True)
+    th.start()
+    while th.is_alive():
+        th.join(0.05)
+    if "exc" in box:
+        raise box["exc"]
+    return box["out"]
+
+
 def _clarabel_solve(data: dict[str, Any], settings: dict[str, Any]) -> tuple[str, np.ndarray | None, int, float]:
     """Clarabel on the assembled conic data (its default direct solver choice is kept)."""
     import clarabel
@@ -714,7 +740,7 @@ def _clarabel_solve(data: dict[str, Any], settings: dict[str, Any]) -> tuple[str
         setattr(s, key, val)
     P = sp.triu(data["P"]).tocsc()
     solver = clarabel.DefaultSolver(P, data["q"], data["A"], data["b"], cones, s)
-    sol = solver.solve()
+    sol = _interruptible(solver.solve)
     status = _CLARABEL_STATUS.get(str(sol.status), "numerical_error")
     x = np.asarray(sol.x, dtype=float) if sol.x is not None else None
     return status, x, int(sol.iterations), float(sol.solve_time)

@@ -57,7 +57,7 @@ class Options:
     solver: str = "clarabel"
     seed: int = 0
     scale_states: bool = True  # solve in z = D^-1 x, D powers of two from the domain (exact)
-    max_gram_size: int = 300  # refuse (before building) an SOS program whose Gram block would exceed this
+    max_gram_size: int = 150  # refuse (before building) an SOS program whose Gram block would exceed this
 
 
 OPTION_TYPES: dict[str, type | tuple[type, ...]] = {

@@ -257,7 +257,7 @@ def test_abort_inducing_dynamics_is_refused_before_the_solver(tmp_path: Path) ->
     proc = subprocess.run([sys.executable, "-m", "safepi_cli.cli", "solve", str(yml), "--out", str(tmp_path / "o")],
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
-    assert "options.max_gram_size = 300" in proc.stderr and "Gram block of up to" in proc.stderr
+    assert "options.max_gram_size = 150" in proc.stderr and "Gram block of up to" in proc.stderr
 
 
 @pytest.mark.parametrize("old, new, needle", [

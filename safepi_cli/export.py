@@ -1,0 +1,649 @@
+"""`safepi export`: a certified iterate of a result as controller code (C, Python, CasADi, MATLAB, JSON).
+
+The exported quantities are the iterate's polynomials exactly as stored (every float written with its
+shortest round-trip text, so the code holds the very binary64 numbers that were verified):
+
+``value``    V(x), the certified cost bound;
+``barrier``  h(x), the safe set ``S = {h >= 0}`` (h = 1, S = R^n, when the problem has no unsafe set);
+``policy``   u(x), the certified safe policy (m outputs);
+``filter``   (``--filter``) the closed-form CBF filter for a user's own nominal input ``u_nom``::
+
+    psi(x, u) = dh/dx (f + g u) + Z h = b(x) + a(x) u,  a = dh/dx g,  b = dh/dx f + Z h
+    u = u_nom + lam R^-1 a',  lam = max(0, -psi(x, u_nom)) / (a R^-1 a')   (u = u_nom where a R^-1 a' = 0)
+
+  the minimizer of ``||u - u_nom||_R^2`` subject to ``psi(x, u) >= 0``: the invariance condition C4 with the
+  certified Z.  The certified policy satisfies it everywhere (C4 is an SOS identity), so the constraint is
+  feasible at every x, and where ``a = 0`` it holds for any u (``psi = C4 >= 0``).  Any input with
+  ``psi >= 0`` keeps S forward invariant (the comparison argument of C4), hence keeps the unsafe sets away.
+
+Polynomials are emitted in nested Horner form (variable by variable), one function per quantity; the output
+is deterministic (no time stamps) and states its provenance: result file and sha256, iterate, safepi version
+and what the verifier proved about that iterate.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import keyword
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .errors import InputError, SafepiError
+from .poly import Poly, lie_derivative, quadratic_form
+from .result import poly_from_json, problem_data, read_result
+
+TARGETS = ("c", "python", "casadi", "matlab", "json")
+EXPORT_SCHEMA = "safepi.export/1"
+_C_KEYWORDS = {
+    "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else", "enum", "extern",
+    "float", "for", "goto", "if", "inline", "int", "long", "register", "restrict", "return", "short", "signed",
+    "sizeof", "static", "struct", "switch", "typedef", "union", "unsigned", "void", "volatile", "while", "bool",
+}
+
+
+class ExportRefused(SafepiError):
+    """The result cannot back the exported code (it does not verify, or the run failed): exit code 1."""
+
+
+# --------------------------------------------------------------------------- the exported controller
+@dataclass
+class Controller:
+    """One verified iterate of a result, ready to emit.
+
+    Attributes
+    ----------
+    name : str
+        The problem's name as an identifier valid in C, Python and MATLAB (``NAME`` of the C interface).
+    states, inputs : tuple of str
+        Variable names: ``x[i]`` is ``states[i]`` and ``u[j]`` is ``inputs[j]``.
+    V, h, Z : Poly
+        Value, barrier and the C4 multiplier of the iterate (``h = 1``, ``Z = 0`` without unsafe sets).
+    policy : list of Poly
+        The certified policy, one polynomial per input.
+    f, g, R
+        The dynamics ``f + g u`` and the input weight (for the filter).
+    iterate : int
+        The iterate's index.
+    verified : bool
+        False only with ``--no-verify``.
+    statements : list of str
+        What the verifier proved about this iterate (empty when not verified).
+    provenance : dict
+        Result file, its sha256, the problem file and its sha256, safepi versions.
+    input_bounds : list of (lo, hi) or None
+        Per input, when the result carries ``problem.input_bounds``.
+    """
+
+    name: str
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    V: Poly
+    h: Poly
+    Z: Poly
+    policy: list[Poly]
+    f: list[Poly]
+    g: list[list[Poly]]
+    R: np.ndarray
+    iterate: int
+    delta: float
+    verified: bool
+    has_barrier: bool
+    statements: list[str] = field(default_factory=list)
+    provenance: dict[str, Any] = field(default_factory=dict)
+    input_bounds: list[tuple[float, float]] | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        return len(self.inputs)
+
+
+@dataclass
+class FilterPolys:
+    """The CBF filter's polynomials: ``psi = b + a u``, ``w = R^-1 a'``, ``den = a R^-1 a'``."""
+
+    a: list[Poly]
+    b: Poly
+    w: list[Poly]
+    den: Poly
+
+
+def identifier(name: str) -> str:
+    """A valid C / Python / MATLAB identifier made from a problem name (``my-robot.v2`` -> ``my_robot_v2``)."""
+    s = re.sub(r"[^A-Za-z0-9_]", "_", name) or "problem"
+    if not re.match(r"[A-Za-z]", s[0]):
+        s = "p_" + s
+    if s in _C_KEYWORDS or keyword.iskeyword(s):
+        s += "_"
+    return s
+
+
+def _input_bounds(P: dict[str, Any], inputs: tuple[str, ...]) -> list[tuple[float, float]] | None:
+    """``problem.input_bounds`` as ``{u: [lo, hi]}`` (missing inputs unbounded), when the result has it."""
+    raw = P.get("input_bounds")
+    if not raw:
+        return None
+    if not isinstance(raw, dict):
+        raise InputError("problem.input_bounds: expected a mapping {input: [lo, hi]}")
+    out = []
+    for u in inputs:
+        lo, hi = raw.get(u, [-np.inf, np.inf])
+        out.append((float(lo), float(hi)))
+    return out
+
+
+def load_controller(path: str | Path, iterate: int | None = None, verify: bool = True) -> Controller:
+    """Read a result file, verify it exactly, and pick the final (or the ``iterate``-th) iterate.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``result.json`` written by ``safepi solve``.
+    iterate : int, optional
+        The iterate's index; default the final one.
+    verify : bool
+        Re-check every certificate of the file first (:func:`safepi_cli.verify.verify_result`); with False
+        the code is emitted unchecked and says so.
+
+    Raises
+    ------
+    InputError
+        The file is malformed, or has no such iterate.
+    ExportRefused
+        A certificate fails, the file holds no certified iterate, or the run failed and no iterate was asked for.
+    """
+    p = Path(path)
+    data = read_result(p)
+    raw_bytes = p.read_bytes()
+    its = data["iterates"]
+    if not isinstance(its, list) or not its:
+        raise ExportRefused(f"{p}: the result holds no certified iterate: nothing to export")
+    status = data.get("status")
+    if iterate is None and status not in ("certified", "no_cost_bound"):
+        raise ExportRefused(f"{p}: the run did not finish certified (status {status!r}): export one of its "
+                            f"certified iterates explicitly with --iterate N (0..{len(its) - 1})")
+    statements: list[str] = []
+    idx = iterate
+    if idx is None:
+        fin = data.get("final") or {}
+        idx = int(fin.get("index", its[-1].get("index", len(its) - 1)))
+    chosen = [it for it in its if isinstance(it, dict) and it.get("index") == idx]
+    if not chosen:
+        have = ", ".join(str(it.get("index")) for it in its if isinstance(it, dict))
+        raise InputError(f"{p}: --iterate: no iterate {idx} (the file holds {have})")
+    it = chosen[0]
+    if verify:
+        from .verify import verify_result
+
+        rep = verify_result(data)
+        if not rep.ok:
+            bad = next((c for c in rep.checks if not c.ok), None)
+            why = f"{bad.name} of iterate {bad.iterate} fails: {bad.detail}" if bad is not None else "; ".join(rep.notes)
+            raise ExportRefused(f"{p}: the result does not verify ({why}): refusing to export code it cannot back")
+        statements = [s for s in rep.statements if s.startswith(f"iterate {idx}: ")]
+    pd = problem_data(data["problem"])
+    names = pd.names
+
+    def poly(key: str) -> Poly | None:
+        d = it.get(key)
+        return None if d is None else poly_from_json(d, names, f"iterates[{idx}].{key}")
+
+    V = poly("V")
+    if V is None:
+        raise InputError(f"{p}: iterate {idx} has no value function V")
+    h, Z = poly("h"), poly("Z")
+    pol = it.get("policy")
+    policy = [poly_from_json(q, names, f"iterates[{idx}].policy[{j}]") for j, q in enumerate(pol or [])]
+    if len(policy) != pd.m:
+        raise InputError(f"{p}: iterate {idx}: the policy has {len(policy)} components for {pd.m} inputs")
+    P = data["problem"]
+    prov = {
+        "result_file": str(path),
+        "result_sha256": hashlib.sha256(raw_bytes).hexdigest(),
+        "problem_file": P.get("file", ""),
+        "problem_sha256": P.get("sha256", ""),
+        "iterate": idx,
+        "status": status,
+        "solved_by": f"safepi {data.get('safepi_version', '?')}",
+        "exported_by": f"safepi {__version__}",
+        "verified": verify,
+    }
+    return Controller(
+        name=identifier(str(P.get("name") or p.parent.name or "problem")), states=names, inputs=pd.inputs, V=V,
+        h=h if h is not None else Poly.constant(names, 1.0), Z=Z if Z is not None else Poly.zero(names),
+        policy=policy, f=pd.f, g=pd.g, R=pd.R, iterate=idx, delta=float(it.get("delta", 0.0)), verified=verify,
+        has_barrier=h is not None, statements=statements, provenance=prov, input_bounds=_input_bounds(P, pd.inputs),
+    )
+
+
+def filter_polys(ctl: Controller) -> FilterPolys:
+    """The polynomials of the closed-form CBF filter (see the module docstring)."""
+    if ctl.input_bounds is not None and any(np.isfinite(b).any() for b in ctl.input_bounds):
+        raise InputError("--filter: the result has input bounds; the bounded filter (a QP) is not implemented: "
+                         "export without --filter, or filter with your own QP")
+    grad = ctl.h.gradient()
+    zero = Poly.zero(ctl.states)
+    a = []
+    for j in range(ctl.m):
+        s = zero
+        for i in range(ctl.n):
+            s = s + grad[i] * ctl.g[i][j]
+        a.append(s)
+    b = lie_derivative(ctl.h, ctl.f) + ctl.Z * ctl.h
+    Rinv = np.linalg.inv(ctl.R) if ctl.m else np.zeros((0, 0))
+    w = []
+    for j in range(ctl.m):
+        s = zero
+        for k in range(ctl.m):
+            if Rinv[j, k] != 0:
+                s = s + a[k] * float(Rinv[j, k])
+        w.append(s)
+    den = quadratic_form(a, Rinv) if ctl.m else zero
+    return FilterPolys(a, b, w, den)
+
+
+# --------------------------------------------------------------------------- Horner form
+@dataclass(frozen=True)
+class _Horner:
+    """``x_var^shift * (c_0 + x_var (c_1 + x_var (c_2 + ...)))``; a child is a _Horner or a float."""
+
+    var: int
+    shift: int
+    children: tuple[Any, ...]
+
+
+def horner(p: Poly) -> Any:
+    """The nested Horner form of p (variable 0 outermost): a float or a :class:`_Horner` tree."""
+    exps = np.asarray(p.exps, dtype=np.int64).reshape(-1, p.nvars)
+    coefs = np.asarray([float(c) for c in p.coefs], dtype=float)
+    keep = coefs != 0
+    return _horner(exps[keep], coefs[keep], 0, p.nvars)
+
+
+def _horner(exps: np.ndarray, coefs: np.ndarray, var: int, n: int) -> Any:
+    if exps.shape[0] == 0:
+        return 0.0
+    if var == n:
+        return float(coefs.sum())  # one term: monomials are distinct
+    degs = exps[:, var]
+    lo, hi = int(degs.min()), int(degs.max())
+    if lo == hi == 0:
+        return _horner(exps, coefs, var + 1, n)
+    kids = tuple(_horner(exps[degs == k], coefs[degs == k], var + 1, n) for k in range(lo, hi + 1))
+    return _Horner(var, lo, kids)
+
+
+def evaluate_horner(node: Any, xs: Sequence[Any]) -> Any:
+    """Evaluate a Horner tree with ``+`` and ``*`` on ``xs[i]`` (floats, numpy arrays or CasADi symbols)."""
+    if not isinstance(node, _Horner):
+        return node
+    x = xs[node.var]
+    acc = evaluate_horner(node.children[-1], xs)
+    for c in reversed(node.children[:-1]):
+        acc = acc * x
+        if not (isinstance(c, float) and c == 0.0):
+            acc = evaluate_horner(c, xs) + acc
+    for _ in range(node.shift):
+        acc = acc * x
+    return acc
+
+
+@dataclass(frozen=True)
+class _Lang:
+    """How a language writes ``x_i``, a product and a literal."""
+
+    var: Callable[[int], str]
+    mul: str = "*"
+
+    def lit(self, c: float) -> str:
+        s = repr(float(c))
+        return f"({s})" if s.startswith("-") else s
+
+
+def render(node: Any, lang: _Lang) -> str:
+    """A Horner tree as source text."""
+    if not isinstance(node, _Horner):
+        return lang.lit(node)
+    x = lang.var(node.var)
+    acc = render(node.children[-1], lang)
+    for c in reversed(node.children[:-1]):
+        acc = f"{x}{lang.mul}{_paren(acc)}"
+        if not (isinstance(c, float) and c == 0.0):
+            acc = f"{render(c, lang)} + {acc}"
+    for _ in range(node.shift):
+        acc = f"{x}{lang.mul}{_paren(acc)}"
+    return acc
+
+
+def _paren(s: str) -> str:
+    """Parenthesize s unless it is one token (a variable or an unsigned literal)."""
+    return s if re.fullmatch(r"[A-Za-z0-9_.\[\]]+|\(-[0-9.e+-]+\)", s) else f"({s})"
+
+
+# --------------------------------------------------------------------------- text blocks
+def _header_lines(ctl: Controller, with_filter: bool) -> list[str]:
+    """The provenance and certification statement every emitted file starts with (no comment markers)."""
+    pv = ctl.provenance
+    lines = [
+        f"Certified controller of problem {ctl.name!r}, exported by {pv['exported_by']} (safepi export).",
+        "Generated file: do not edit; re-export instead.",
+        "",
+        f"result file   {pv['result_file']}",
+        f"result sha256 {pv['result_sha256']}",
+        f"problem file  {pv['problem_file']} (sha256 {pv['problem_sha256']})",
+        f"iterate       {ctl.iterate} (run status {pv['status']}, solved by {pv['solved_by']})",
+        "",
+        "states x = (" + ", ".join(ctl.states) + ")" + (", inputs u = (" + ", ".join(ctl.inputs) + ")" if ctl.m else ""),
+        "value V(x): cost bound; barrier h(x): the safe set S = {h >= 0}; policy u(x).",
+    ]
+    if not ctl.has_barrier:
+        lines.append("The problem has no unsafe set: h = 1 (S is the whole space).")
+    if ctl.input_bounds is not None:
+        lines.append("input bounds " + ", ".join(f"{u} in [{lo:g}, {hi:g}]" for u, (lo, hi)
+                                                 in zip(ctl.inputs, ctl.input_bounds, strict=True)))
+    lines.append("")
+    if ctl.verified:
+        lines.append("Proven by `safepi verify` (exact rational arithmetic) before this export:")
+        lines += [f"  - {s.split(': ', 1)[1]}" for s in ctl.statements]
+    else:
+        lines.append("NOT VERIFIED: exported with --no-verify; nothing above is proven for these numbers.")
+    if with_filter:
+        lines += [
+            "",
+            "filter(x, u_nom): the closed-form CBF filter, the minimizer of ||u - u_nom||_R^2 subject to",
+            "  dh/dx (f + g u) + Z h >= 0 (C4 with the certified Z): u = u_nom + lam R^-1 a',",
+            "  lam = max(0, -(b + a u_nom)) / (a R^-1 a'), a = dh/dx g, b = dh/dx f + Z h.",
+            "  The certified policy satisfies the constraint everywhere, so it is feasible at every x; any input",
+            "  satisfying it keeps S forward invariant (up to floating-point rounding).",
+        ]
+    return [ln.replace("*/", "* /") for ln in lines]
+
+
+def _comment(lines: list[str], prefix: str) -> str:
+    return "\n".join((prefix + " " + ln).rstrip() for ln in lines) + "\n"
+
+
+def _quantities(ctl: Controller, with_filter: bool) -> dict[str, Any]:
+    """Horner trees of every emitted polynomial."""
+    q: dict[str, Any] = {"value": horner(ctl.V), "barrier": horner(ctl.h), "policy": [horner(u) for u in ctl.policy]}
+    if with_filter:
+        fp = filter_polys(ctl)
+        q["filter"] = {"a": [horner(p) for p in fp.a], "b": horner(fp.b), "w": [horner(p) for p in fp.w],
+                       "den": horner(fp.den)}
+    return q
+
+
+# --------------------------------------------------------------------------- emitters
+def emit_c(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
+    """``NAME.h`` and ``NAME.c``: no dependencies, ``double`` in and out, Horner form."""
+    N = ctl.name
+    q = _quantities(ctl, with_filter)
+    lang = _Lang(lambda i: f"x[{i}]")
+    head = "/*\n" + _comment(_header_lines(ctl, with_filter), " *") + " */\n"
+    guard = f"SAFEPI_{N.upper()}_H"
+    h = [head, f"#ifndef {guard}", f"#define {guard}", "", "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
+         f"#define {N.upper()}_NX {ctl.n} /* x[i]: " + ", ".join(f"{i} {s}" for i, s in enumerate(ctl.states)) + " */",
+         f"#define {N.upper()}_NU {ctl.m}" + (" /* u[j]: " + ", ".join(f"{j} {s}" for j, s in enumerate(ctl.inputs))
+                                              + " */" if ctl.m else ""), ""]
+    if ctl.input_bounds is not None:
+        h += [f"extern const double {N}_u_min[{N.upper()}_NU]; /* -HUGE_VAL: unbounded */",
+              f"extern const double {N}_u_max[{N.upper()}_NU];", ""]
+    h += ["/* V(x): the certified value (cost bound) at x[NX]. */", f"double {N}_value(const double *x);",
+          "/* h(x): the barrier; the safe set is {h >= 0}. */", f"double {N}_barrier(const double *x);",
+          "/* u = u(x): the certified safe policy; writes u[NU]. */", f"void {N}_policy(const double *x, double *u);"]
+    if with_filter:
+        h += ["/* u = filter(x, u_nom): the CBF filter of a nominal input u_nom[NU]; writes u[NU]. */",
+              f"void {N}_filter(const double *x, const double *u_nom, double *u);"]
+    h += ["", "#ifdef __cplusplus", "}", "#endif", "", f"#endif /* {guard} */", ""]
+    c = [head, f'#include "{N}.h"', ""]
+    if ctl.input_bounds is not None:
+        c.insert(2, "#include <math.h>")
+
+        def b(v: float) -> str:
+            return "HUGE_VAL" if v == np.inf else "-HUGE_VAL" if v == -np.inf else repr(v)
+
+        c += [f"const double {N}_u_min[{N.upper()}_NU] = {{{', '.join(b(lo) for lo, _ in ctl.input_bounds)}}};",
+              f"const double {N}_u_max[{N.upper()}_NU] = {{{', '.join(b(hi) for _, hi in ctl.input_bounds)}}};", ""]
+    def body(lines: list[str], args: tuple[str, ...] = ("x",)) -> list[str]:
+        unused = [f"    (void){a};" for a in args if not any(f"{a}[" in ln for ln in lines)]
+        return ["{", *unused, *lines, "}", ""]
+
+    c += [f"double {N}_value(const double *x)", *body([f"    return {render(q['value'], lang)};"]),
+          f"double {N}_barrier(const double *x)", *body([f"    return {render(q['barrier'], lang)};"]),
+          f"void {N}_policy(const double *x, double *u)",
+          *body([f"    u[{j}] = {render(t, lang)};" for j, t in enumerate(q["policy"])], ("x", "u"))]
+    if with_filter:
+        fq = q["filter"]
+        lines: list[str] = []
+        if ctl.m:
+            lines = [f"    const double den = {render(fq['den'], lang)};", f"    double psi = {render(fq['b'], lang)};"]
+            lines += [f"    psi += ({render(t, lang)}) * u_nom[{j}];" for j, t in enumerate(fq["a"])]
+            lines += ["    const double lam = (psi < 0.0 && den > 0.0) ? -psi / den : 0.0;"]
+            lines += [f"    u[{j}] = u_nom[{j}] + lam * ({render(t, lang)});" for j, t in enumerate(fq["w"])]
+        c += [f"void {N}_filter(const double *x, const double *u_nom, double *u)", *body(lines, ("x", "u_nom", "u"))]
+    return {f"{N}.h": "\n".join(h), f"{N}.c": "\n".join(c)}
+
+
+def emit_python(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
+    """``NAME.py``: numpy-vectorized ``value``, ``barrier``, ``policy`` (and ``safety_filter``).
+
+    Each function takes ``x`` of shape ``(n,)`` or ``(..., n)``; ``policy`` returns shape ``(..., m)``.
+    """
+    N = ctl.name
+    q = _quantities(ctl, with_filter)
+    lang = _Lang(lambda i: f"x{i}")
+    unpack = "    " + ", ".join(f"x{i}" for i in range(ctl.n)) + (",", "")[ctl.n > 1] + " = _split(x)"
+    doc = '"""' + _comment(_header_lines(ctl, with_filter), "").replace("\\", "\\\\").lstrip() + '"""'
+    L = [doc, "", "import numpy as np", "",
+         f"NAME = {ctl.name!r}", f"STATES = {tuple(ctl.states)!r}", f"INPUTS = {tuple(ctl.inputs)!r}",
+         f"PROVENANCE = {dict(sorted(ctl.provenance.items()))!r}", f"INPUT_BOUNDS = {_py_bounds(ctl.input_bounds)}",
+         "", "",
+         "def _split(x):",
+         "    x = np.asarray(x, dtype=float)",
+         f"    if x.shape[-1:] != ({ctl.n},):",
+         f"        raise ValueError(f'x must have shape ({ctl.n},) or (..., {ctl.n}), got {{x.shape}}')",
+         f"    return tuple(x[..., i] for i in range({ctl.n}))", "", "",
+         "def _full(x, v):",
+         "    return np.zeros(np.shape(x)[:-1]) + v", "", "",
+         "def value(x):", '    """V(x): the certified value (cost bound)."""', unpack,
+         f"    return _full(x, {render(q['value'], lang)})", "", "",
+         "def barrier(x):", '    """h(x): the barrier; the safe set is {h >= 0}."""', unpack,
+         f"    return _full(x, {render(q['barrier'], lang)})", "", "",
+         "def policy(x):", '    """u(x): the certified safe policy, shape (..., m)."""', unpack,
+         "    return np.stack([" + ", ".join(f"_full(x, {render(t, lang)})" for t in q["policy"]) + "]"
+         + (", axis=-1)" if ctl.m else " + [np.zeros(np.shape(x)[:-1])], axis=-1)[..., :0]")]
+    if with_filter:
+        fq = q["filter"]
+        L += ["", "", "def safety_filter(x, u_nom):",
+              '    """The CBF filter of a nominal input: the u nearest u_nom (R-norm) with dh/dx (f + g u) + Z h >= 0."""',
+              unpack, "    u_nom = np.asarray(u_nom, dtype=float)",
+              f"    den = _full(x, {render(fq['den'], lang)})",
+              f"    psi = _full(x, {render(fq['b'], lang)})"]
+        L += [f"    psi = psi + ({render(t, lang)}) * u_nom[..., {j}]" for j, t in enumerate(fq["a"])]
+        L += ["    lam = np.where((psi < 0) & (den > 0), -psi / np.where(den > 0, den, 1.0), 0.0)"]
+        if ctl.m:
+            L += ["    w = np.stack([" + ", ".join(f"_full(x, {render(t, lang)})" for t in fq["w"]) + "], axis=-1)",
+                  "    return u_nom + lam[..., None] * w"]
+        else:
+            L += ["    return u_nom"]
+    return {f"{N}.py": "\n".join(L) + "\n"}
+
+
+def _py_bounds(b: list[tuple[float, float]] | None) -> str:
+    def num(v: float) -> str:
+        return repr(v) if np.isfinite(v) else ("float('inf')" if v > 0 else "-float('inf')")
+
+    return "None" if b is None else "[" + ", ".join(f"({num(lo)}, {num(hi)})" for lo, hi in b) + "]"
+
+
+def casadi_functions(ctl: Controller, with_filter: bool = False) -> dict[str, Any]:
+    """CasADi Functions of the controller: ``NAME(x) -> (value, barrier, policy)`` and ``NAME_filter(x, u_nom)``."""
+    import casadi as ca
+
+    q = _quantities(ctl, with_filter)
+    x = ca.SX.sym("x", ctl.n)
+    xs = [x[i] for i in range(ctl.n)]
+
+    def ex(node: Any) -> Any:
+        return ca.SX(evaluate_horner(node, xs)) if not isinstance(node, _Horner) else evaluate_horner(node, xs)
+
+    u = ca.vertcat(*[ex(t) for t in q["policy"]]) if ctl.m else ca.SX(0, 1)
+    out = {ctl.name: ca.Function(ctl.name, [x], [ex(q["value"]), ex(q["barrier"]), u],
+                                 ["x"], ["value", "barrier", "policy"])}
+    if with_filter:
+        fq = q["filter"]
+        un = ca.SX.sym("u_nom", ctl.m)
+        psi = ex(fq["b"]) + sum((ex(t) * un[j] for j, t in enumerate(fq["a"])), ca.SX(0))
+        den = ex(fq["den"])
+        lam = ca.if_else(ca.logic_and(psi < 0, den > 0), -psi / ca.if_else(den > 0, den, 1), 0)
+        w = ca.vertcat(*[ex(t) for t in fq["w"]]) if ctl.m else ca.SX(0, 1)
+        out[f"{ctl.name}_filter"] = ca.Function(f"{ctl.name}_filter", [x, un], [un + lam * w],
+                                                ["x", "u_nom"], ["u"])
+    return out
+
+
+def emit_casadi(ctl: Controller, with_filter: bool = False) -> dict[str, bytes | str]:
+    """``NAME.casadi`` (and ``NAME_filter.casadi``): serialized ``casadi.Function``; load with
+    ``casadi.Function.load(path)``.  ``NAME.txt`` states the provenance."""
+    out: dict[str, bytes | str] = {}
+    for name, fn in casadi_functions(ctl, with_filter).items():
+        out[f"{name}.casadi"] = fn.serialize().encode("ascii")
+    out[f"{ctl.name}.txt"] = _comment(_header_lines(ctl, with_filter) + [
+        "", f"{ctl.name}.casadi: casadi.Function.load(path) -> F; F(x) returns (value, barrier, policy)."]
+        + ([f"{ctl.name}_filter.casadi: F(x, u_nom) returns the filtered u."] if with_filter else []), "#")
+    return out
+
+
+def emit_matlab(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
+    """``NAME_value.m``, ``NAME_barrier.m``, ``NAME_policy.m`` (and ``NAME_filter.m``): x is n-by-K."""
+    N = ctl.name
+    q = _quantities(ctl, with_filter)
+    lang = _Lang(lambda i: f"x{i + 1}", ".*")
+    head = _comment(_header_lines(ctl, with_filter), "%")
+    unpack = "\n".join(f"x{i + 1} = x({i + 1},:);" for i in range(ctl.n)) + "\nK = size(x, 2);"
+
+    def fn(name: str, sig: str, doc: str, body: str) -> str:
+        return f"function {sig}\n%{name.upper()}  {doc}\n%   x is n-by-K (one column per point).\n%\n{head}\n" \
+               f"{unpack}\n{body}\nend\n"
+
+    files = {
+        f"{N}_value.m": fn(f"{N}_value", f"v = {N}_value(x)", "Certified value V(x) (1-by-K).",
+                           f"v = zeros(1, K) + {render(q['value'], lang)};"),
+        f"{N}_barrier.m": fn(f"{N}_barrier", f"h = {N}_barrier(x)", "Barrier h(x) (1-by-K); safe set {h >= 0}.",
+                             f"h = zeros(1, K) + {render(q['barrier'], lang)};"),
+        f"{N}_policy.m": fn(f"{N}_policy", f"u = {N}_policy(x)", "Certified safe policy u(x) (m-by-K).",
+                            f"u = zeros({ctl.m}, K);\n" + "\n".join(
+                                f"u({j + 1},:) = zeros(1, K) + {render(t, lang)};" for j, t in enumerate(q["policy"]))),
+    }
+    if with_filter:
+        fq = q["filter"]
+        body = [f"den = zeros(1, K) + {render(fq['den'], lang)};", f"psi = zeros(1, K) + {render(fq['b'], lang)};"]
+        body += [f"psi = psi + ({render(t, lang)}) .* u_nom({j + 1},:);" for j, t in enumerate(fq["a"])]
+        body += ["lam = zeros(1, K);", "act = (psi < 0) & (den > 0);", "lam(act) = -psi(act) ./ den(act);",
+                 "u = u_nom;"]
+        body += [f"u({j + 1},:) = u_nom({j + 1},:) + lam .* (zeros(1, K) + {render(t, lang)});"
+                 for j, t in enumerate(fq["w"])]
+        files[f"{N}_filter.m"] = fn(f"{N}_filter", f"u = {N}_filter(x, u_nom)",
+                                    "CBF filter of a nominal input u_nom (m-by-K).", "\n".join(body))
+    return files
+
+
+def emit_json(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
+    """``NAME.json``: the polynomials only (``{monomials, coefficients}`` over ``states``)."""
+    from .result import poly_to_json
+
+    d: dict[str, Any] = {
+        "schema": EXPORT_SCHEMA, "name": ctl.name, "states": list(ctl.states), "inputs": list(ctl.inputs),
+        "provenance": ctl.provenance, "proven": [s.split(": ", 1)[1] for s in ctl.statements],
+        "value": poly_to_json(ctl.V), "barrier": poly_to_json(ctl.h), "Z": poly_to_json(ctl.Z),
+        "policy": [poly_to_json(u) for u in ctl.policy], "delta": ctl.delta,
+        "input_bounds": None if ctl.input_bounds is None else [list(b) for b in ctl.input_bounds],
+    }
+    if with_filter:
+        fp = filter_polys(ctl)
+        d["filter"] = {"a": [poly_to_json(p) for p in fp.a], "b": poly_to_json(fp.b),
+                       "R_inv_a": [poly_to_json(p) for p in fp.w], "den": poly_to_json(fp.den)}
+    return {f"{ctl.name}.json": json.dumps(d, indent=1, allow_nan=False) + "\n"}
+
+
+EMITTERS: dict[str, Callable[..., dict[str, Any]]] = {
+    "c": emit_c, "python": emit_python, "casadi": emit_casadi, "matlab": emit_matlab, "json": emit_json,
+}
+
+
+@dataclass
+class ExportOutcome:
+    """What `safepi export` wrote."""
+
+    controller: Controller
+    files: list[Path]
+    warnings: list[str] = field(default_factory=list)
+
+
+def export(result: str | Path, to: str, out_dir: str | Path | None = None, iterate: int | None = None,
+           with_filter: bool = False, verify: bool = True) -> ExportOutcome:
+    """Verify a result and write its controller as code.
+
+    Parameters
+    ----------
+    result : str or Path
+        The ``result.json``.
+    to : str
+        One of :data:`TARGETS`.
+    out_dir : str or Path, optional
+        Output directory; default ``<result dir>/export/<to>``.
+    iterate : int, optional
+        The iterate to export; default the final one.
+    with_filter : bool
+        Also emit the CBF filter for a nominal input.
+    verify : bool
+        Verify the result first (default); False emits unchecked code with a warning.
+
+    Returns
+    -------
+    ExportOutcome
+    """
+    if to not in EMITTERS:
+        raise InputError(f"--to: must be one of {', '.join(TARGETS)}, got {to!r}")
+    ctl = load_controller(result, iterate, verify)
+    warnings = [] if verify else ["--no-verify: the result was NOT verified; the exported code states so"]
+    files = EMITTERS[to](ctl, with_filter)
+    out = Path(out_dir) if out_dir is not None else Path(result).parent / "export" / to
+    written = []
+    from .result import write_json_atomic
+
+    for name, content in sorted(files.items()):
+        path = out / name
+        _write_atomic(path, content.encode("utf-8") if isinstance(content, str) else content)
+        written.append(path)
+    manifest = {"schema": EXPORT_SCHEMA, "target": to, "filter": with_filter, **ctl.provenance,
+                "files": {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in written}}
+    mpath = out / f"{ctl.name}.manifest.json"
+    write_json_atomic(mpath, manifest)
+    return ExportOutcome(ctl, [*written, mpath], warnings)
+
+
+def _write_atomic(path: Path, content: bytes) -> None:
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(content)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -443,7 +443,8 @@ def emit_python(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
     q = _quantities(ctl, with_filter)
     lang = _Lang(lambda i: f"x{i}")
     unpack = "    " + ", ".join(f"x{i}" for i in range(ctl.n)) + (",", "")[ctl.n > 1] + " = _split(x)"
-    doc = '"""' + _comment(_header_lines(ctl, with_filter), "").replace("\\", "\\\\").lstrip() + '"""'
+    text = "\n".join(_header_lines(ctl, with_filter)).replace("\\", "\\\\").replace('"""', "'''")
+    doc = '"""' + text + '\n"""'
     L = [doc, "", "import numpy as np", "",
          f"NAME = {ctl.name!r}", f"STATES = {tuple(ctl.states)!r}", f"INPUTS = {tuple(ctl.inputs)!r}",
          f"PROVENANCE = {dict(sorted(ctl.provenance.items()))!r}", f"INPUT_BOUNDS = {_py_bounds(ctl.input_bounds)}",
@@ -460,8 +461,8 @@ def emit_python(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
          "def barrier(x):", '    """h(x): the barrier; the safe set is {h >= 0}."""', unpack,
          f"    return _full(x, {render(q['barrier'], lang)})", "", "",
          "def policy(x):", '    """u(x): the certified safe policy, shape (..., m)."""', unpack,
-         "    return np.stack([" + ", ".join(f"_full(x, {render(t, lang)})" for t in q["policy"]) + "]"
-         + (", axis=-1)" if ctl.m else " + [np.zeros(np.shape(x)[:-1])], axis=-1)[..., :0]")]
+         ("    return np.stack([" + ", ".join(f"_full(x, {render(t, lang)})" for t in q["policy"]) + "], axis=-1)"
+          if ctl.m else "    return np.zeros(np.shape(x)[:-1] + (0,))")]
     if with_filter:
         fq = q["filter"]
         L += ["", "", "def safety_filter(x, u_nom):",

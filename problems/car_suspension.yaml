@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # Quarter-car active suspension with a cubic spring, 4 states, 1 input.
 # Source: yu-jiang/radpbook Chapter4_Example1/Ch4Ex1_main.m (commit 88b9fa7d; model-based SOS policy
 #   iteration, Jiang & Jiang, Robust Adaptive Dynamic Programming, Wiley 2017, Ch. 4), published run

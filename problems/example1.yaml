@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # Example 1 of the seed paper (../shared/paper.md, Section II.D), read as DESIGN.md section 7 reads it.
 # Corrections against the printed text, and why:
 #  - input columns: printed `x1' = ... + 0.4 u2`, `x2' = ... + 0.6 u1 + 0.4 u2`; with the printed policy that

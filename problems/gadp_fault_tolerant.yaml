@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # GADP Demo #2: fault-tolerant control, 2 states, 2 inputs.
 # Source: Y. Jiang & Z.-P. Jiang, IEEE TAC 2015 (arXiv 1401.0020); code yu-jiang/radpbook,
 #   Chapter4_Example3/Ch4Ex3_main.m (commit 88b9fa7d), published run publish/Ch4Ex3/index.html.

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # GADP Demo #1: scalar polynomial system.
 # Source: Y. Jiang & Z.-P. Jiang, "Global adaptive dynamic programming for continuous-time nonlinear
 #   systems", IEEE TAC 60(11), 2015 (arXiv 1401.0020); code yu-jiang/radpbook, Chapter4_Example2/Ch4Ex2_main.m

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # Our own design (not from the literature): safety and performance really conflict.
 # A lightly damped oscillator with expensive control: x1' = x2, x2' = -x1 - 0.1 x1^3 + u, q = |x|^2, R = 4.
 # The cheap (near-LQR, K = [0.118, 0.697]) controller lets the state swing round the origin: from the

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # The published result of the seed paper's Example 1, as a claim for `safepi verify problems/paper_claim.yaml`.
 # Source: ../shared/paper.md, Section II.D ("Simulation results", Example 1): the final policy u^{1*}(x) and the
 # barrier h(x) of the printed safe set {h >= 0}, copied digit for digit as printed.

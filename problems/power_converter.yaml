@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # Grid-forming power converter (3 states, 2 inputs), state-dependent input matrix.
 # Source: M. Schneeberger, S. Mastellone & F. Dorfler, "Advanced safety filter based on SOS control barrier
 #   and Lyapunov functions"; data as in hongkai-dai/compatible_clf_cbf (commit e5130612),

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # Prajna's classic 2-D barrier example (autonomous: safety verification only, no input, no cost).
 # Source: S. Prajna & A. Jadbabaie, "Safety verification of hybrid systems using barrier certificates",
 #   HSCC 2004 (and Prajna, Jadbabaie & Pappas, IEEE TAC 2007). Dynamics and sets agree exactly in

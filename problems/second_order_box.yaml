@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # FOSSIL ctrl_stablesafe1: SecondOrder model with a box safe set.
 # Source: oxford-oxcav/fossil (commit 10f1f071) experiments/benchmarks/models.py (SecondOrder,
 #   SecondOrderLQR) and the ctrl_stablesafe1 benchmark: XD = [-1.5, 1.5]^2, safe XS = [-1, 1]^2,

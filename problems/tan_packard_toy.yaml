@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # Nonlinear toy of Tan & Packard, as used for compatible CLF/CBF synthesis.
 # Source: W. Tan & A. Packard, "Searching for control Lyapunov functions using sums of squares programming",
 #   Allerton 2004; used by H. Dai et al. (hongkai-dai/compatible_clf_cbf, commit e5130612,

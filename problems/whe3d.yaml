@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/problem.schema.json
 # WHE 3-D example: safe stabilization with four unsafe balls.
 # Source: L. Wang, D. Han & M. Egerstedt, "Permissive barrier certificates for safe stabilization using
 #   sum-of-squares", ACC 2018 (arXiv 1802.08917), Fig. 6 example, as reproduced by Wogwan/2d_test_demo

@@ -257,6 +257,49 @@ def batch(
     _run(body)
 
 
+@app.command()
+def export(
+    result: Path = typer.Argument(..., help="result.json written by `safepi solve`"),
+    to: str = typer.Option(..., "--to", help="c | python | casadi | matlab | json"),
+    iterate: int = typer.Option(None, "--iterate", help="export iterate N (default: the final one)"),
+    out: Path = typer.Option(None, "--out", help="output directory (default: <result dir>/export/<to>)"),
+    with_filter: bool = typer.Option(False, "--filter", help="also emit the CBF safety filter for a nominal input"),
+    no_verify: bool = typer.Option(False, "--no-verify", help="skip the exact verification (the code says so)"),
+) -> None:
+    """Emit the certified policy u(x), barrier h(x) and value V(x) as code, after verifying the result.
+
+    Exit 0: written; 1: the result does not verify or its run failed (nothing written); 2: bad input.
+    """
+
+    def body() -> int:
+        from .export import export as run_export
+
+        if no_verify:
+            typer.echo("warning: --no-verify: the result is NOT verified; the exported code carries no proven claim",
+                       err=True)
+        res = run_export(result, to, out, iterate, with_filter, verify=not no_verify)
+        con = _console()
+        con.print(f"exported iterate {res.controller.iterate} of {res.controller.name} as {to}"
+                  + ("" if not no_verify else " (NOT verified)"))
+        con.print("wrote " + ", ".join(str(p) for p in res.files), soft_wrap=True)
+        return 0
+
+    _run(body)
+
+
+@app.command()
+def schema() -> None:
+    """Print the JSON Schema of the problem file (for editors: `# yaml-language-server: $schema=...`)."""
+
+    def body() -> int:
+        from .schema import schema_text
+
+        typer.echo(schema_text(), nl=False)
+        return 0
+
+    _run(body)
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 

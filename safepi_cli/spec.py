@@ -59,6 +59,19 @@ OPTION_TYPES: dict[str, type | tuple[type, ...]] = {
     "monotone": str, "eps_V": (int, float), "eps_h": (int, float), "gram_margin": (int, float),
     "alternation_rounds": int, "barrier_rounds": int, "solver": str, "seed": int, "scale_states": bool,
 }
+# the field definitions below are the strict parser's and the JSON Schema's (safepi_cli.schema) single source
+OPTION_CHOICES: dict[str, tuple[str, ...]] = {"monotone": ("global", "local", "off"), "solver": ("clarabel", "scs", "mosek")}
+CASELESS_OPTIONS = ("solver",)  # the choice is matched ignoring case
+POSITIVE_OPTIONS = ("K_delta", "tolerance", "gram_margin", "eps_V", "eps_h")
+NONNEGATIVE_OPTIONS = ("max_iterations", "alternation_rounds", "barrier_rounds")
+DEGREE_RANGE = (0, 12)
+DEGREE_MINIMA = {"value": 2, "barrier": 1}
+COST_KEYS = {"q", "R"}
+PLOT_KEYS = {"axes", "fix"}
+CLAIM_KEYS = {"policy", "barrier", "value"}
+SIMULATE_KEYS = {"horizon", "initial_states", "samples", "alpha", "steps"}
+NAME_PATTERN = r"^[A-Za-z0-9_.-]+$"
+IDENTIFIER_PATTERN = _NAME.pattern
 
 
 @dataclass(frozen=True)
@@ -150,7 +163,7 @@ def parse_problem(
     if unknown:
         raise P.err(unknown[0], f"unknown field (allowed: {', '.join(sorted(TOP_KEYS))})")
     name = data.get("name", default_name)
-    if not isinstance(name, str) or not re.match(r"^[A-Za-z0-9_.-]+$", name):
+    if not isinstance(name, str) or not re.match(NAME_PATTERN, name):
         raise P.err("name", "must be letters, digits, '_', '-' or '.'")
     states = P.names(data, "states", required=True)
     inputs = P.names(data, "inputs", required=False)
@@ -186,7 +199,7 @@ def parse_problem(
     if m > 0:
         if not isinstance(cost, dict):
             raise P.err("cost", "required when there are inputs: {q: EXPR, R: MATRIX}")
-        P.keys(cost, "cost", {"q", "R"})
+        P.keys(cost, "cost", COST_KEYS)
         if "q" not in cost:
             raise P.err("cost.q", "missing")
         q = P.poly(cost["q"], states, "cost.q")
@@ -198,7 +211,7 @@ def parse_problem(
     elif cost is not None:
         if not isinstance(cost, dict):
             raise P.err("cost", "must be a mapping {q: EXPR}")
-        P.keys(cost, "cost", {"q", "R"})
+        P.keys(cost, "cost", COST_KEYS)
         if "q" in cost:
             q = P.poly(cost["q"], states, "cost.q")
 
@@ -239,7 +252,7 @@ def parse_problem(
     plot = data.get("plot", {}) or {}
     if not isinstance(plot, dict):
         raise P.err("plot", "must be a mapping {axes: [xi, xj], fix: {...}}")
-    P.keys(plot, "plot", {"axes", "fix"})
+    P.keys(plot, "plot", PLOT_KEYS)
     for a in plot.get("axes", []) or []:
         if a not in states:
             raise P.err("plot.axes", f"{a!r} is not a state")
@@ -250,7 +263,7 @@ def parse_problem(
     if claim is not None:
         if not isinstance(claim, dict):
             raise P.err("claim", "must be a mapping {policy: {...}, barrier: EXPR, value: EXPR}")
-        P.keys(claim, "claim", {"policy", "barrier", "value"})
+        P.keys(claim, "claim", CLAIM_KEYS)
     desc = data.get("description", "") or ""
     return Problem(
         name=name, description=str(desc), states=tuple(states), inputs=tuple(inputs), f=f, g=g,
@@ -350,19 +363,18 @@ class _Ctx:
     def degrees(self, d: Any) -> Degrees:
         if not isinstance(d, dict):
             raise self.err("degrees", "must be a mapping")
-        self.keys(d, "degrees", {"value", "barrier", "safe_input", "multiplier"})
+        self.keys(d, "degrees", set(Degrees.__dataclass_fields__))
         vals: dict[str, Any] = {}
         for k, v in d.items():
             if k == "multiplier" and v in (None, "auto"):
                 continue
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0 or v > 12:
-                raise self.err(f"degrees.{k}", "must be an integer from 0 to 12")
+            if isinstance(v, bool) or not isinstance(v, int) or not DEGREE_RANGE[0] <= v <= DEGREE_RANGE[1]:
+                raise self.err(f"degrees.{k}", f"must be an integer from {DEGREE_RANGE[0]} to {DEGREE_RANGE[1]}")
             vals[k] = v
         deg = Degrees(**vals)
-        if deg.value < 2:
-            raise self.err("degrees.value", "must be at least 2")
-        if deg.barrier < 1:
-            raise self.err("degrees.barrier", "must be at least 1")
+        for k, lo in DEGREE_MINIMA.items():
+            if getattr(deg, k) < lo:
+                raise self.err(f"degrees.{k}", f"must be at least {lo}")
         return deg
 
     def options(self, d: dict) -> Options:
@@ -378,17 +390,14 @@ class _Ctx:
                 raise self.err(f"options.{k}", f"wrong type: {type(v).__name__}")
             if isinstance(v, float) and not math.isfinite(v):
                 raise self.err(f"options.{k}", "must be finite")
-        if d.get("monotone", "local") not in ("global", "local", "off"):
-            raise self.err("options.monotone", "must be global, local or off")
-        if d.get("solver", "clarabel").lower() not in ("clarabel", "scs", "mosek"):
-            raise self.err("options.solver", "must be clarabel, scs or mosek")
-        for k in ("K_delta", "tolerance", "gram_margin"):
+        for k, choices in OPTION_CHOICES.items():
+            if k in d and (d[k].lower() if k in CASELESS_OPTIONS else d[k]) not in choices:
+                raise self.err(f"options.{k}", f"must be {', '.join(choices[:-1])} or {choices[-1]}")
+        for k in POSITIVE_OPTIONS:
             if k in d and d[k] <= 0:
-                raise self.err(f"options.{k}", "must be positive")
-        for k in ("eps_V", "eps_h"):
-            if k in d and d[k] <= 0:
-                raise self.err(f"options.{k}", "must be positive (C1 and C5 need a strict margin)")
-        for k in ("max_iterations", "alternation_rounds", "barrier_rounds"):
+                why = " (C1 and C5 need a strict margin)" if k in ("eps_V", "eps_h") else ""
+                raise self.err(f"options.{k}", f"must be positive{why}")
+        for k in NONNEGATIVE_OPTIONS:
             if k in d and d[k] < 0:
                 raise self.err(f"options.{k}", "must be non-negative")
         vals = {k: (float(v) if OPTION_TYPES[k] == (int, float) else v) for k, v in d.items()}
@@ -399,7 +408,7 @@ class _Ctx:
     def simulate(self, d: Any, n: int) -> dict[str, Any]:
         if not isinstance(d, dict):
             raise self.err("simulate", "must be a mapping")
-        self.keys(d, "simulate", {"horizon", "initial_states", "samples", "alpha", "steps"})
+        self.keys(d, "simulate", SIMULATE_KEYS)
         out = dict(d)
         if "horizon" in d and (not isinstance(d["horizon"], (int, float)) or d["horizon"] <= 0):
             raise self.err("simulate.horizon", "must be a positive number")

@@ -517,8 +517,12 @@ def emit_casadi(ctl: Controller, with_filter: bool = False) -> dict[str, bytes |
     """``NAME.casadi`` (and ``NAME_filter.casadi``): serialized ``casadi.Function``; load with
     ``casadi.Function.load(path)``.  ``NAME.txt`` states the provenance."""
     out: dict[str, bytes | str] = {}
-    for name, fn in casadi_functions(ctl, with_filter).items():
-        out[f"{name}.casadi"] = fn.serialize().encode("ascii")
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, fn in casadi_functions(ctl, with_filter).items():
+            fn.save(str(Path(tmp) / name))  # the format casadi.Function.load reads
+            out[f"{name}.casadi"] = (Path(tmp) / name).read_bytes()
     out[f"{ctl.name}.txt"] = _comment(_header_lines(ctl, with_filter) + [
         "", f"{ctl.name}.casadi: casadi.Function.load(path) -> F; F(x) returns (value, barrier, policy)."]
         + ([f"{ctl.name}_filter.casadi: F(x, u_nom) returns the filtered u."] if with_filter else []), "#")

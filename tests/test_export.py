@@ -1,0 +1,292 @@
+"""`safepi export`: the emitted C, Python, CasADi, MATLAB and JSON code evaluates the certified polynomials of
+result.json (1,000 random points, 1e-12 relative), the closed loop with the exported CasADi policy reproduces the
+simulation's cost J (1e-9), the CBF filter is the min-norm solution of C4's constraint, and a tampered or failed
+result is refused."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from safepi_cli.cli import app
+from safepi_cli.export import export, identifier
+from safepi_cli.poly import Poly, lie_derivative
+from safepi_cli.result import poly_from_json, problem_data
+
+ROOT = Path(__file__).resolve().parents[1]
+RTOL = 1e-12
+
+
+@pytest.fixture(scope="module")
+def ex1(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from safepi_cli.pipeline import solve
+    from safepi_cli.spec import load_problem
+
+    out = solve(load_problem(ROOT / "problems" / "example1.yaml"), tmp_path_factory.mktemp("ex1"))
+    assert out.result.status == "certified"
+    return out.path
+
+
+class Reference:
+    """The final iterate of a result file, evaluated by Poly (monomial sums, not Horner)."""
+
+    def __init__(self, path: Path) -> None:
+        data = json.loads(path.read_text())
+        self.pd = problem_data(data["problem"])
+        it = data["iterates"][-1]
+        assert it["index"] == data["final"]["index"]
+        names = self.pd.names
+        self.V = poly_from_json(it["V"], names, "V")
+        self.h = poly_from_json(it["h"], names, "h")
+        self.Z = poly_from_json(it["Z"], names, "Z")
+        self.u = [poly_from_json(p, names, "u") for p in it["policy"]]
+        self.iterate = it
+        dom = np.array(data["problem"]["domain"], dtype=float)
+        rng = np.random.default_rng(14)
+        self.X = dom[:, 0] + (dom[:, 1] - dom[:, 0]) * rng.random((1000, len(names)))
+
+    @staticmethod
+    def scale(p: Poly, X: np.ndarray) -> np.ndarray:
+        """sum_i |c_i m_i(x)|: the natural scale of a floating-point evaluation of p."""
+        return Poly(p.names, p.exps, np.abs(p.coefs)).evaluate(np.abs(X))
+
+    def check(self, p: Poly, got: np.ndarray, X: np.ndarray | None = None) -> None:
+        X = self.X if X is None else X
+        want = p.evaluate(X)
+        err = np.abs(np.asarray(got, dtype=float).reshape(want.shape) - want)
+        bound = RTOL * np.maximum(self.scale(p, X), 1e-300)
+        assert np.all(err <= bound), f"max relative error {np.max(err / bound) * RTOL:.3g}"
+
+    def psi(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """dh/dx (f + g u) + Z h at (x, u), from the problem's f, g (independent of the exporter)."""
+        grad = [g.evaluate(X) for g in self.h.gradient()]
+        out = (self.Z * self.h).evaluate(X)
+        for i in range(self.pd.n):
+            rhs = self.pd.f[i].evaluate(X) + sum(self.pd.g[i][j].evaluate(X) * U[:, j] for j in range(self.pd.m))
+            out = out + grad[i] * rhs
+        return out
+
+
+def _compile(src_dir: Path, name: str, tmp: Path) -> Path:
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler on this machine")
+    driver = tmp / "driver.c"
+    driver.write_text(f"""
+#include <stdio.h>
+#include "{name}.h"
+int main(void) {{
+    double x[{name.upper()}_NX], u[{name.upper()}_NU + 1], un[{name.upper()}_NU + 1], uf[{name.upper()}_NU + 1];
+    while (1) {{
+        for (int i = 0; i < {name.upper()}_NX; i++) if (scanf("%lf", &x[i]) != 1) return 0;
+        for (int j = 0; j < {name.upper()}_NU; j++) if (scanf("%lf", &un[j]) != 1) return 1;
+        {name}_policy(x, u);
+        {name}_filter(x, un, uf);
+        printf("%.17g %.17g", {name}_value(x), {name}_barrier(x));
+        for (int j = 0; j < {name.upper()}_NU; j++) printf(" %.17g", u[j]);
+        for (int j = 0; j < {name.upper()}_NU; j++) printf(" %.17g", uf[j]);
+        printf("\\n");
+    }}
+}}
+""")
+    exe = tmp / "driver"
+    subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{src_dir}",
+                    str(driver), str(src_dir / f"{name}.c"), "-o", str(exe)], check=True, capture_output=True)
+    return exe
+
+
+def test_c_code_matches_the_result(ex1: Path, tmp_path: Path) -> None:
+    ref = Reference(ex1)
+    out = export(ex1, "c", tmp_path / "c", with_filter=True)
+    assert sorted(p.name for p in out.files) == ["example1.c", "example1.h", "example1.manifest.json"]
+    header = (tmp_path / "c" / "example1.h").read_text()
+    for decl in ("double example1_value(const double *x);", "double example1_barrier(const double *x);",
+                 "void example1_policy(const double *x, double *u);"):
+        assert decl in header
+    sha = __import__("hashlib").sha256(ex1.read_bytes()).hexdigest()
+    assert sha in header and "J(x0) <= V(x0) for all x0 in the safe set" in header
+    exe = _compile(tmp_path / "c", "example1", tmp_path)
+    rng = np.random.default_rng(1)
+    Un = rng.normal(scale=5.0, size=(ref.X.shape[0], 2))
+    stdin = "\n".join(" ".join(repr(float(v)) for v in row) for row in np.hstack([ref.X, Un]))
+    res = subprocess.run([str(exe)], input=stdin, capture_output=True, text=True, check=True)
+    Y = np.array([[float(v) for v in ln.split()] for ln in res.stdout.splitlines()])
+    assert Y.shape == (1000, 6)
+    ref.check(ref.V, Y[:, 0])
+    ref.check(ref.h, Y[:, 1])
+    for j in range(2):
+        ref.check(ref.u[j], Y[:, 2 + j])
+    _check_filter(ref, ref.X, Un, Y[:, 4:6])
+
+
+def _check_filter(ref: Reference, X: np.ndarray, Un: np.ndarray, Uf: np.ndarray) -> None:
+    """The filter's output satisfies C4's constraint; it is u_nom where u_nom does, else the R-projection."""
+    psi_nom, psi_out = ref.psi(X, Un), ref.psi(X, Uf)
+    scale = 1e-9 * (1 + np.abs(psi_nom) + np.abs(Un).sum(axis=1))
+    assert np.all(psi_out >= -scale)
+    keep = psi_nom >= 0
+    assert keep.any() and (~keep).any()
+    np.testing.assert_array_equal(Uf[keep], Un[keep])
+    np.testing.assert_allclose(psi_out[~keep], 0.0, atol=scale.max())  # active: on the constraint
+    # the correction is along R^-1 a' (a = dh/dx g): the min-norm direction
+    grad = np.stack([g.evaluate(X) for g in ref.h.gradient()], axis=1)
+    G = np.stack([np.stack([ref.pd.g[i][j].evaluate(X) for j in range(ref.pd.m)], axis=1) for i in range(ref.pd.n)],
+                 axis=1)  # (K, n, m)
+    a = np.einsum("ki,kij->kj", grad, G)
+    d = (np.linalg.solve(ref.pd.R, a.T)).T
+    corr = Uf - Un
+    cross = corr[:, 0] * d[:, 1] - corr[:, 1] * d[:, 0]
+    assert np.all(np.abs(cross[~keep]) <= 1e-9 * (np.abs(corr) .sum(axis=1) * np.abs(d).sum(axis=1))[~keep] + 1e-15)
+    assert np.all(np.einsum("kj,kj->k", corr, d)[~keep] > 0)
+
+
+def _import(path: Path):
+    spec = importlib.util.spec_from_file_location(path.stem + "_exported", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_python_module_matches_the_result(ex1: Path, tmp_path: Path) -> None:
+    ref = Reference(ex1)
+    export(ex1, "python", tmp_path, with_filter=True)
+    mod = _import(tmp_path / "example1.py")
+    ref.check(ref.V, mod.value(ref.X))
+    ref.check(ref.h, mod.barrier(ref.X))
+    U = mod.policy(ref.X)
+    assert U.shape == (1000, 2)
+    for j in range(2):
+        ref.check(ref.u[j], U[:, j])
+    assert np.shape(mod.value(ref.X[0])) == () and mod.policy(ref.X[0]).shape == (2,)
+    assert mod.value(ref.X.reshape(10, 100, 2)).shape == (10, 100)
+    # the certified policy passes its own filter unchanged: C4 holds for it at every x
+    np.testing.assert_array_equal(mod.safety_filter(ref.X, U), U)
+    Un = np.random.default_rng(2).normal(scale=5.0, size=U.shape)
+    _check_filter(ref, ref.X, Un, mod.safety_filter(ref.X, Un))
+    assert mod.PROVENANCE["iterate"] == ref.iterate["index"] and mod.PROVENANCE["verified"] is True
+
+
+def test_casadi_function_matches_the_result(ex1: Path, tmp_path: Path) -> None:
+    import casadi as ca
+
+    ref = Reference(ex1)
+    export(ex1, "casadi", tmp_path, with_filter=True)
+    F = ca.Function.load(str(tmp_path / "example1.casadi"))
+    assert F.name_in() == ["x"] and F.name_out() == ["value", "barrier", "policy"]
+    V, h, U = (np.array(v) for v in F.map(1000)(ref.X.T))
+    ref.check(ref.V, V.ravel())
+    ref.check(ref.h, h.ravel())
+    for j in range(2):
+        ref.check(ref.u[j], U[j])
+    Ff = ca.Function.load(str(tmp_path / "example1_filter.casadi"))
+    Un = np.random.default_rng(3).normal(scale=5.0, size=(1000, 2))
+    _check_filter(ref, ref.X, Un, np.array(Ff.map(1000)(ref.X.T, Un.T)).T)
+
+
+def test_closed_loop_with_exported_policy_reproduces_the_simulation(ex1: Path, tmp_path: Path) -> None:
+    """CVODES on f + g u with u the exported CasADi policy: the same J as `safepi plot`'s simulation (1e-9)."""
+    import casadi as ca
+
+    from safepi_cli.simulate import simulate_result
+
+    data = json.loads(ex1.read_text())
+    sim = simulate_result(data, optimum=False)
+    export(ex1, "casadi", tmp_path)
+    F = ca.Function.load(str(tmp_path / "example1.casadi"))
+    pd = problem_data(data["problem"])
+    x, c = ca.SX.sym("x", pd.n), ca.SX.sym("c")
+    u = F(x)[2]
+    rhs = ca.vertcat(*[pd.f[i].to_casadi(x) + sum(pd.g[i][j].to_casadi(x) * u[j] for j in range(pd.m))
+                       for i in range(pd.n)])
+    cost = pd.q.to_casadi(x) + ca.mtimes([u.T, ca.DM(pd.R), u])
+    grid = np.array(sim["t"], dtype=float)  # the simulation's output grid (CVODES stops at each point)
+    integ = ca.integrator("exported", "cvodes", {"x": ca.vertcat(x, c), "ode": ca.vertcat(rhs, cost)}, 0.0, grid[1:],
+                          {"reltol": 1e-10, "abstol": 1e-10, "max_num_steps": 20000})
+    runs = [r for r in sim["runs"] if r["controller"] == "safe"]
+    assert len(runs) == 4 and all(r["J"] is not None for r in runs)
+    for r in runs:
+        J = float(np.array(integ(x0=np.r_[r["x0"], 0.0])["xf"])[-1, -1])
+        assert J == pytest.approx(r["J"], rel=1e-9)
+
+
+def test_matlab_and_json(ex1: Path, tmp_path: Path) -> None:
+    ref = Reference(ex1)
+    out = export(ex1, "matlab", tmp_path / "m", with_filter=True)
+    assert {p.name for p in out.files} >= {"example1_value.m", "example1_barrier.m", "example1_policy.m",
+                                          "example1_filter.m"}
+    # evaluate the MATLAB expressions (x1 = x(1,:) ..., element-wise products) on the test points
+    text = (tmp_path / "m" / "example1_value.m").read_text()
+    assert text.startswith("function v = example1_value(x)\n")
+    line = next(ln for ln in text.splitlines() if ln.startswith("v = zeros(1, K) + "))
+    expr = line.removeprefix("v = zeros(1, K) + ").removesuffix(";").replace(".*", "*")
+    got = eval(expr, {"x1": ref.X[:, 0], "x2": ref.X[:, 1]})  # noqa: S307 - our own generated text
+    ref.check(ref.V, got)
+    export(ex1, "json", tmp_path / "j")
+    d = json.loads((tmp_path / "j" / "example1.json").read_text())
+    assert d["value"] == ref.iterate["V"] and d["barrier"] == ref.iterate["h"] and d["policy"] == ref.iterate["policy"]
+    assert d["provenance"]["iterate"] == ref.iterate["index"]
+
+
+def test_export_is_deterministic_and_takes_an_iterate(ex1: Path, tmp_path: Path) -> None:
+    for to in ("c", "python", "casadi", "matlab", "json"):
+        a = export(ex1, to, tmp_path / "a" / to, with_filter=True)
+        b = export(ex1, to, tmp_path / "b" / to, with_filter=True)
+        for pa, pb in zip(a.files, b.files, strict=True):
+            assert pa.read_bytes() == pb.read_bytes(), pa
+    r = CliRunner().invoke(app, ["export", str(ex1), "--to", "python", "--iterate", "0", "--out", str(tmp_path / "i0")])
+    assert r.exit_code == 0, r.output
+    mod = _import(tmp_path / "i0" / "example1.py")
+    data = json.loads(ex1.read_text())
+    V0 = poly_from_json(data["iterates"][0]["V"], tuple(data["problem"]["states"]), "V0")
+    X = Reference(ex1).X
+    np.testing.assert_allclose(mod.value(X), V0.evaluate(X), rtol=1e-12, atol=1e-14)
+    r = CliRunner().invoke(app, ["export", str(ex1), "--to", "c", "--iterate", "99", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "no iterate 99" in r.output
+
+
+def test_tampered_or_failed_result_is_refused(ex1: Path, tmp_path: Path) -> None:
+    data = json.loads(ex1.read_text())
+    bad = json.loads(json.dumps(data))
+    it = bad["iterates"][-1]
+    it["V"]["coefficients"] = [-c for c in it["V"]["coefficients"]]  # -V is not positive definite: C1 fails
+    path = tmp_path / "tampered.json"
+    path.write_text(json.dumps(bad))
+    runner = CliRunner()
+    r = runner.invoke(app, ["export", str(path), "--to", "c", "--out", str(tmp_path / "t")])
+    assert r.exit_code == 1 and "does not verify" in r.output and "C1" in r.output
+    assert not (tmp_path / "t").exists()
+    r = runner.invoke(app, ["export", str(path), "--to", "c", "--no-verify", "--out", str(tmp_path / "nv")])
+    assert r.exit_code == 0 and "warning: --no-verify" in r.output
+    assert "NOT VERIFIED" in (tmp_path / "nv" / "example1.c").read_text()
+    failed = json.loads(json.dumps(data))
+    failed["status"] = "failed"
+    fpath = tmp_path / "failed.json"
+    fpath.write_text(json.dumps(failed))
+    r = runner.invoke(app, ["export", str(fpath), "--to", "json", "--out", str(tmp_path / "f")])
+    assert r.exit_code == 1 and "--iterate" in r.output and not (tmp_path / "f").exists()
+    r = runner.invoke(app, ["export", str(fpath), "--to", "json", "--iterate", "2", "--out", str(tmp_path / "f")])
+    assert r.exit_code == 0, r.output
+
+
+def test_lie_derivative_of_the_filter_is_c4(ex1: Path) -> None:
+    """psi(x, u_cert(x)) is the C4 polynomial: non-negative at every sampled x (it is SOS)."""
+    ref = Reference(ex1)
+    U = np.stack([u.evaluate(ref.X) for u in ref.u], axis=1)
+    c4 = lie_derivative(ref.h, [ref.pd.f[i] + sum((ref.pd.g[i][j] * ref.u[j] for j in range(2)), Poly.zero(ref.pd.names))
+                                for i in range(2)]) + ref.Z * ref.h
+    np.testing.assert_allclose(ref.psi(ref.X, U), c4.evaluate(ref.X), rtol=1e-9, atol=1e-9)
+    assert c4.evaluate(ref.X).min() >= -1e-9
+
+
+def test_identifier() -> None:
+    assert identifier("my-robot.v2") == "my_robot_v2"
+    assert identifier("2d") == "p_2d"
+    assert identifier("double") == "double_"
+    assert identifier("lambda") == "lambda_"

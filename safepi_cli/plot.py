@@ -46,11 +46,25 @@ def _plt() -> Any:
     return plt
 
 
-def _save(fig: Any, path: Path) -> Path:
+def _save(fig: Any, path: Path | None) -> Path | None:
+    """Write and close the figure; with no path (drawn into the caller's Axes) leave it to the caller."""
+    if path is None:
+        return None
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, bbox_inches="tight")
     _plt().close(fig)
     return path
+
+
+def _subplots(plt: Any, ax: Any, nrows: int = 1, ncols: int = 1, **kw: Any) -> tuple[Any, Any]:
+    """``plt.subplots(nrows, ncols, **kw)``, or the caller's Axes (``nrows * ncols`` of them) and their figure."""
+    if ax is None:
+        return plt.subplots(nrows, ncols, **kw)
+    axs = np.asarray(ax, dtype=object)
+    if axs.size != nrows * ncols:
+        raise InputError(f"ax: this figure draws into {nrows * ncols} Axes, got {axs.size}")
+    shape = (nrows, ncols) if not kw.get("squeeze", True) else tuple(k for k in (nrows, ncols) if k != 1)
+    return axs.flat[0].figure, (axs.reshape(shape) if shape else axs.flat[0])
 
 
 def _runs(sim: dict[str, Any] | None, controller: str) -> list[dict[str, Any]]:
@@ -127,12 +141,16 @@ def view_box(model: ResultModel, sim: dict[str, Any] | None, i: int, j: int, fix
 
 
 # --------------------------------------------------------------------------- safe_set.png
-def plot_safe_set(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = None) -> Path:
-    """Unsafe sets, safe sets of the initial and final policy, the domain, level sets of V, trajectories."""
+def plot_safe_set(data: dict[str, Any], path: Path | None, sim: dict[str, Any] | None = None, ax: Any = None
+                  ) -> Path | None:
+    """Unsafe sets, safe sets of the initial and final policy, the domain, level sets of V, trajectories.
+
+    ``ax``: draw into this Axes (two stacked Axes for n = 1) instead of a new figure; ``path`` may then be None.
+    """
     model = model_from_result(data)
     sim = sim if sim is not None else data.get("simulation")
     if model.n == 1:
-        return _plot_interval(model, path, sim)
+        return _plot_interval(model, path, sim, ax)
     plt = _plt()
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch, Rectangle
@@ -141,7 +159,7 @@ def plot_safe_set(data: dict[str, Any], path: Path, sim: dict[str, Any] | None =
     box = view_box(model, sim, i, j, fixed)
     XX, YY, pts = _grid_points(i, j, fixed, box, 400)
     with plt.rc_context(RC):
-        fig, ax = plt.subplots(figsize=(7.5, 6.5))
+        fig, ax = _subplots(plt, ax, figsize=(7.5, 6.5))
         handles: list[Any] = []
         if model.h is not None:
             hv = model.h.evaluate(pts).reshape(XX.shape)
@@ -232,7 +250,7 @@ def _intervals(mask: np.ndarray, xs: np.ndarray) -> list[tuple[float, float]]:
     return out
 
 
-def _plot_interval(model: ResultModel, path: Path, sim: dict[str, Any] | None) -> Path:
+def _plot_interval(model: ResultModel, path: Path | None, sim: dict[str, Any] | None, ax: Any = None) -> Path | None:
     """n = 1: the sets as intervals on the line, with V and the barriers below."""
     plt = _plt()
     lo, hi = model.domain[0]
@@ -240,7 +258,7 @@ def _plot_interval(model: ResultModel, path: Path, sim: dict[str, Any] | None) -
     xs = np.linspace(lo - 2 * span, hi + 2 * span, 4001)
     pts = xs[:, None]
     with plt.rc_context(RC):
-        fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True, gridspec_kw={"height_ratios": [1, 1.4]})
+        fig, (ax, ax2) = _subplots(plt, ax, 2, 1, figsize=(8, 5.5), sharex=True, gridspec_kw={"height_ratios": [1, 1.4]})
         rows = [("domain Omega", np.array((xs >= lo) & (xs <= hi)), "0.3")]
         if model.h0 is not None:
             rows.append(("safe set, initial", model.h0.evaluate(pts) >= 0, "tab:purple"))
@@ -298,15 +316,16 @@ def _settle_time(sim: dict[str, Any], n: int) -> float:
     return min(T, max(1.5 * worst, 0.05 * T))
 
 
-def plot_states(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = None, which: int = 2) -> Path:
-    """Each state over time for every controller, from the first ``which`` initial states."""
+def plot_states(data: dict[str, Any], path: Path | None, sim: dict[str, Any] | None = None, which: int = 2,
+                ax: Any = None) -> Path | None:
+    """Each state over time for every controller, from the first ``which`` initial states (``ax``: n Axes)."""
     model = model_from_result(data)
     sim = sim if sim is not None else data.get("simulation")
     plt = _plt()
     from matplotlib.lines import Line2D
 
     with plt.rc_context(RC):
-        fig, axes = plt.subplots(model.n, 1, figsize=(8, 2.4 * model.n + 0.8), sharex=True, squeeze=False)
+        fig, axes = _subplots(plt, ax, model.n, 1, figsize=(8, 2.4 * model.n + 0.8), sharex=True, squeeze=False)
         axes = axes[:, 0]
         if not sim or not sim.get("runs"):
             axes[0].text(0.5, 0.5, "no simulation", ha="center", transform=axes[0].transAxes)
@@ -333,7 +352,9 @@ def plot_states(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = N
             axes[k].grid(alpha=0.3)
             axes[k].axhline(0, color="black", lw=0.5)
         axes[-1].set_xlabel("time t")
-        axes[-1].set_xlim(0, _settle_time({**sim, "runs": [r for r in sim["runs"] if r["x0_index"] in picks]}, model.n))
+        t_end = _settle_time({**sim, "runs": [r for r in sim["runs"] if r["x0_index"] in picks]}, model.n)
+        for a in axes:  # (shared x axes for a figure of our own; the caller's Axes may not share)
+            a.set_xlim(0, t_end)
         handles = [Line2D([], [], color=STYLE[c][0], ls=STYLE[c][1], lw=4 if c == "initial" else 1.8, label=LABELS[c])
                    for c in ctrls]
         for p in picks:
@@ -346,8 +367,9 @@ def plot_states(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = N
 
 
 # --------------------------------------------------------------------------- convergence.png
-def plot_convergence(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = None) -> Path:
-    """Per iteration: int_Omega V, delta, the intervention int ||u_safe||^2 and the safe-set size."""
+def plot_convergence(data: dict[str, Any], path: Path | None, sim: dict[str, Any] | None = None, ax: Any = None
+                     ) -> Path | None:
+    """Per iteration: int_Omega V, delta, the intervention int ||u_safe||^2 and the safe-set size (``ax``: 2x2 Axes)."""
     model = model_from_result(data)
     plt = _plt()
 
@@ -366,7 +388,8 @@ def plot_convergence(data: dict[str, Any], path: Path, sim: dict[str, Any] | Non
               ("intervention", "int_Omega ||u_safe||_R^2 dx", "safety intervention"),
               ("safe_area", "safe-set size", "safe set {h >= 0} (area / volume)")]
     with plt.rc_context(RC):
-        fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+        own = ax is None
+        fig, axes = _subplots(plt, ax, 2, 2, figsize=(10, 7), sharex=True)
         for ax, (key, ylabel, title) in zip(axes.ravel(), panels, strict=True):
             x, y = series(key)
             ax.set_title(title)
@@ -388,19 +411,21 @@ def plot_convergence(data: dict[str, Any], path: Path, sim: dict[str, Any] | Non
         for ax in axes[1]:
             ax.set_xlabel("iteration")
             ax.xaxis.get_major_locator().set_params(integer=True)
-        fig.suptitle(f"{model.name}: policy iteration (every iterate certified)")
-        fig.tight_layout()
+        if own:
+            fig.suptitle(f"{model.name}: policy iteration (every iterate certified)")
+            fig.tight_layout()
         return _save(fig, path)
 
 
 # --------------------------------------------------------------------------- cost.png
-def plot_cost(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = None) -> Path:
+def plot_cost(data: dict[str, Any], path: Path | None, sim: dict[str, Any] | None = None, ax: Any = None
+              ) -> Path | None:
     """J / J_opt per controller and initial state (J itself when there is no optimum)."""
     model = model_from_result(data)
     sim = sim if sim is not None else data.get("simulation")
     plt = _plt()
     with plt.rc_context(RC):
-        fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len((sim or {}).get("initial_states", [])) + 3), 4.8))
+        fig, ax = _subplots(plt, ax, figsize=(max(6.0, 1.3 * len((sim or {}).get("initial_states", [])) + 3), 4.8))
         if not sim or not sim.get("runs"):
             ax.text(0.5, 0.5, "no simulation", ha="center", transform=ax.transAxes)
             return _save(fig, path)

@@ -64,7 +64,8 @@ class Controller:
     states, inputs : tuple of str
         Variable names: ``x[i]`` is ``states[i]`` and ``u[j]`` is ``inputs[j]``.
     V, h, Z : Poly
-        Value, barrier and the C4 multiplier of the iterate (``h = 1``, ``Z = 0`` without unsafe sets).
+        Value (None when the problem has no cost: exported as NaN), barrier and the C4 multiplier of the
+        iterate (``h = 1``, ``Z = 0`` without unsafe sets).
     policy : list of Poly
         The certified policy, one polynomial per input.
     f, g, R
@@ -84,7 +85,7 @@ class Controller:
     name: str
     states: tuple[str, ...]
     inputs: tuple[str, ...]
-    V: Poly
+    V: Poly | None
     h: Poly
     Z: Poly
     policy: list[Poly]
@@ -94,7 +95,7 @@ class Controller:
     iterate: int
     delta: float
     verified: bool
-    has_barrier: bool
+    has_unsafe: bool
     statements: list[str] = field(default_factory=list)
     provenance: dict[str, Any] = field(default_factory=dict)
     input_bounds: list[tuple[float, float]] | None = None
@@ -119,12 +120,10 @@ class FilterPolys:
 
 
 def identifier(name: str) -> str:
-    """A valid C / Python / MATLAB identifier made from a problem name (``my-robot.v2`` -> ``my_robot_v2``)."""
-    s = re.sub(r"[^A-Za-z0-9_]", "_", name) or "problem"
-    if not re.match(r"[A-Za-z]", s[0]):
-        s = "p_" + s
-    if s in _C_KEYWORDS or keyword.iskeyword(s):
-        s += "_"
+    """A valid C / Python / MATLAB / CasADi identifier made from a problem name (``my-robot.v2`` -> ``my_robot_v2``)."""
+    s = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9_]", "_", name)).strip("_") or "problem"
+    if not s[0].isalpha() or s in _C_KEYWORDS or keyword.iskeyword(s) or s in ("null", "jac", "hess"):
+        s = "p_" + s  # (CasADi function names: no double underscores, not null/jac/hess)
     return s
 
 
@@ -198,9 +197,7 @@ def load_controller(path: str | Path, iterate: int | None = None, verify: bool =
         d = it.get(key)
         return None if d is None else poly_from_json(d, names, f"iterates[{idx}].{key}")
 
-    V = poly("V")
-    if V is None:
-        raise InputError(f"{p}: iterate {idx} has no value function V")
+    V = poly("V")  # None for an autonomous problem without cost: value() is then NaN
     h, Z = poly("h"), poly("Z")
     pol = it.get("policy")
     policy = [poly_from_json(q, names, f"iterates[{idx}].policy[{j}]") for j, q in enumerate(pol or [])]
@@ -222,7 +219,7 @@ def load_controller(path: str | Path, iterate: int | None = None, verify: bool =
         name=identifier(str(P.get("name") or p.parent.name or "problem")), states=names, inputs=pd.inputs, V=V,
         h=h if h is not None else Poly.constant(names, 1.0), Z=Z if Z is not None else Poly.zero(names),
         policy=policy, f=pd.f, g=pd.g, R=pd.R, iterate=idx, delta=float(it.get("delta", 0.0)), verified=verify,
-        has_barrier=h is not None, statements=statements, provenance=prov, input_bounds=_input_bounds(P, pd.inputs),
+        has_unsafe=bool(pd.unsafe), statements=statements, provenance=prov, input_bounds=_input_bounds(P, pd.inputs),
     )
 
 
@@ -304,8 +301,11 @@ class _Lang:
 
     var: Callable[[int], str]
     mul: str = "*"
+    nan: str = "NAN"
 
     def lit(self, c: float) -> str:
+        if np.isnan(c):
+            return self.nan
         s = repr(float(c))
         return f"({s})" if s.startswith("-") else s
 
@@ -346,8 +346,12 @@ def _header_lines(ctl: Controller, with_filter: bool) -> list[str]:
         "states x = (" + ", ".join(ctl.states) + ")" + (", inputs u = (" + ", ".join(ctl.inputs) + ")" if ctl.m else ""),
         "value V(x): cost bound; barrier h(x): the safe set S = {h >= 0}; policy u(x).",
     ]
-    if not ctl.has_barrier:
-        lines.append("The problem has no unsafe set: h = 1 (S is the whole space).")
+    if ctl.V is None:
+        lines.append("The problem has no cost: there is no value function (value returns NaN).")
+    if not ctl.m:
+        lines.append("The problem has no inputs: the policy writes nothing.")
+    if not ctl.has_unsafe:
+        lines.append("The problem has no unsafe set: every state is safe (h = 1 when the result stores no barrier).")
     if ctl.input_bounds is not None:
         lines.append("input bounds " + ", ".join(f"{u} in [{lo:g}, {hi:g}]" for u, (lo, hi)
                                                  in zip(ctl.inputs, ctl.input_bounds, strict=True)))
@@ -375,7 +379,7 @@ def _comment(lines: list[str], prefix: str) -> str:
 
 def _quantities(ctl: Controller, with_filter: bool) -> dict[str, Any]:
     """Horner trees of every emitted polynomial."""
-    q: dict[str, Any] = {"value": horner(ctl.V), "barrier": horner(ctl.h), "policy": [horner(u) for u in ctl.policy]}
+    q: dict[str, Any] = {"value": horner(ctl.V) if ctl.V is not None else float("nan"), "barrier": horner(ctl.h), "policy": [horner(u) for u in ctl.policy]}
     if with_filter:
         fp = filter_polys(ctl)
         q["filter"] = {"a": [horner(p) for p in fp.a], "b": horner(fp.b), "w": [horner(p) for p in fp.w],
@@ -405,9 +409,8 @@ def emit_c(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
         h += ["/* u = filter(x, u_nom): the CBF filter of a nominal input u_nom[NU]; writes u[NU]. */",
               f"void {N}_filter(const double *x, const double *u_nom, double *u);"]
     h += ["", "#ifdef __cplusplus", "}", "#endif", "", f"#endif /* {guard} */", ""]
-    c = [head, f'#include "{N}.h"', ""]
+    c = [head, "#include <math.h>", f'#include "{N}.h"', ""]
     if ctl.input_bounds is not None:
-        c.insert(2, "#include <math.h>")
 
         def b(v: float) -> str:
             return "HUGE_VAL" if v == np.inf else "-HUGE_VAL" if v == -np.inf else repr(v)
@@ -441,7 +444,7 @@ def emit_python(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
     """
     N = ctl.name
     q = _quantities(ctl, with_filter)
-    lang = _Lang(lambda i: f"x{i}")
+    lang = _Lang(lambda i: f"x{i}", nan="np.nan")
     unpack = "    " + ", ".join(f"x{i}" for i in range(ctl.n)) + (",", "")[ctl.n > 1] + " = _split(x)"
     text = "\n".join(_header_lines(ctl, with_filter)).replace("\\", "\\\\").replace('"""', "'''")
     doc = '"""' + text + '\n"""'
@@ -533,7 +536,7 @@ def emit_matlab(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
     """``NAME_value.m``, ``NAME_barrier.m``, ``NAME_policy.m`` (and ``NAME_filter.m``): x is n-by-K."""
     N = ctl.name
     q = _quantities(ctl, with_filter)
-    lang = _Lang(lambda i: f"x{i + 1}", ".*")
+    lang = _Lang(lambda i: f"x{i + 1}", ".*", "NaN")
     head = _comment(_header_lines(ctl, with_filter), "%")
     unpack = "\n".join(f"x{i + 1} = x({i + 1},:);" for i in range(ctl.n)) + "\nK = size(x, 2);"
 
@@ -570,7 +573,7 @@ def emit_json(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
     d: dict[str, Any] = {
         "schema": EXPORT_SCHEMA, "name": ctl.name, "states": list(ctl.states), "inputs": list(ctl.inputs),
         "provenance": ctl.provenance, "proven": [s.split(": ", 1)[1] for s in ctl.statements],
-        "value": poly_to_json(ctl.V), "barrier": poly_to_json(ctl.h), "Z": poly_to_json(ctl.Z),
+        "value": None if ctl.V is None else poly_to_json(ctl.V), "barrier": poly_to_json(ctl.h), "Z": poly_to_json(ctl.Z),
         "policy": [poly_to_json(u) for u in ctl.policy], "delta": ctl.delta,
         "input_bounds": None if ctl.input_bounds is None else [list(b) for b in ctl.input_bounds],
     }

@@ -288,5 +288,39 @@ def test_lie_derivative_of_the_filter_is_c4(ex1: Path) -> None:
 def test_identifier() -> None:
     assert identifier("my-robot.v2") == "my_robot_v2"
     assert identifier("2d") == "p_2d"
-    assert identifier("double") == "double_"
-    assert identifier("lambda") == "lambda_"
+    assert identifier("double") == "p_double"
+    assert identifier("lambda") == "p_lambda"
+    assert identifier("a--b") == "a_b"
+
+
+def test_no_unsafe_set_and_input_bounds(tmp_path: Path) -> None:
+    """Without unsafe sets h = 1 and the filter passes u_nom through; input bounds become C constants."""
+    from safepi_cli import load_problem, solve
+
+    d = {"name": "lqr-2", "states": ["x1", "x2"], "inputs": ["u"], "dynamics": {"x1": "x2", "x2": "2*x1 - x2 + u"},
+         "cost": {"q": "x1**2 + x2**2", "R": 1}, "initial_policy": {"u": "-6*x1 - 3*x2"}, "degrees": {"value": 2},
+         "options": {"max_iterations": 3}}
+    res = solve(load_problem(d), tmp_path)
+    out = export(res.path, "c", tmp_path / "c", with_filter=True)
+    assert out.controller.name == "lqr_2" and "The problem has no unsafe set" in (tmp_path / "c" / "lqr_2.h").read_text()
+    exe = _compile(tmp_path / "c", "lqr_2", tmp_path)
+    X = np.random.default_rng(4).uniform(-1, 1, size=(50, 2))
+    Un = np.random.default_rng(5).normal(size=(50, 1))
+    stdin = "\n".join(" ".join(repr(float(v)) for v in row) for row in np.hstack([X, Un]))
+    Y = np.array([[float(v) for v in ln.split()] for ln in subprocess.run(
+        [str(exe)], input=stdin, capture_output=True, text=True, check=True).stdout.splitlines()])
+    np.testing.assert_array_equal(Y[:, 1], 1.0)
+    np.testing.assert_array_equal(Y[:, 3], Un[:, 0])
+    np.testing.assert_allclose(Y[:, 0], res.value(X), rtol=1e-12)
+    np.testing.assert_allclose(Y[:, 2], res.policy(X)[:, 0], rtol=1e-12, atol=1e-15)
+    # a result carrying input bounds (the actuator-limits issue): constants in C; the bounded filter is refused
+    data = json.loads(res.path.read_text())
+    data["problem"]["input_bounds"] = {"u": [-2.5, 4.0]}
+    bounded = tmp_path / "bounded.json"
+    bounded.write_text(json.dumps(data))
+    export(bounded, "c", tmp_path / "b", verify=False)
+    src = (tmp_path / "b" / "lqr_2.c").read_text()
+    assert "const double lqr_2_u_min[LQR_2_NU] = {-2.5};" in src and "const double lqr_2_u_max[LQR_2_NU] = {4.0};" in src
+    r = CliRunner().invoke(app, ["export", str(bounded), "--to", "c", "--filter", "--no-verify", "--out",
+                                 str(tmp_path / "bf")])
+    assert r.exit_code == 2 and "input bounds" in r.output

@@ -10,6 +10,7 @@ the parser, which names the file, field and problem in its message.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import MISSING, fields
 from typing import Any
 
@@ -46,12 +47,13 @@ def _set() -> dict[str, Any]:
     return {"oneOf": [ineq, {"type": "array", "items": ineq, "minItems": 1}]}
 
 
-def _closed(props: dict[str, Any], keys: set[str] | tuple[str, ...], **extra: Any) -> dict[str, Any]:
+def _closed(props: dict[str, Any], keys: set[str] | tuple[str, ...],
+            bounds: dict[str, tuple[float, float]] | None = None, **extra: Any) -> dict[str, Any]:
     missing = set(keys) - set(props)
     if missing:  # a key the parser accepts must be described here
         raise RuntimeError(f"schema: no definition for {sorted(missing)}")
-    return {"type": "object", "properties": {k: props[k] for k in sorted(keys)}, "additionalProperties": False,
-            **extra}
+    props = {k: {**props[k], **_bounds(bounds[k])} if bounds and k in bounds else props[k] for k in sorted(keys)}
+    return {"type": "object", "properties": props, "additionalProperties": False, **extra}
 
 
 def _caseless(word: str) -> str:
@@ -77,12 +79,19 @@ def _option(name: str, default: Any) -> dict[str, Any]:
             s["enum"] = list(choices)
         if "off" in choices:  # YAML 1.1 reads an unquoted `off` as false; the parser takes it as "off"
             s = {"anyOf": [s, {"const": False}]}
-    if name in spec.POSITIVE_OPTIONS:
-        s["exclusiveMinimum"] = 0
-    if name in spec.NONNEGATIVE_OPTIONS:
-        s["minimum"] = 0
+    if name in spec.OPTION_BOUNDS:
+        s.update(_bounds(spec.OPTION_BOUNDS[name]))
     s["default"] = default
     return s
+
+
+def _bounds(b: tuple[float, float]) -> dict[str, Any]:
+    """JSON Schema keywords of spec's ``(lo, hi)`` bounds (a float lo is exclusive, as :func:`spec.within`)."""
+    lo, hi = b
+    out: dict[str, Any] = {"exclusiveMinimum" if isinstance(lo, float) else "minimum": lo}
+    if not math.isinf(hi):
+        out["maximum"] = hi
+    return out
 
 
 def _options() -> dict[str, Any]:
@@ -128,9 +137,9 @@ def problem_schema() -> dict[str, Any]:
         "degrees": {"anyOf": [_degrees(), {"type": "null"}]},
         "options": {"anyOf": [_options(), {"type": "null"}]},
         "simulate": {"anyOf": [_closed({
-            "horizon": {"type": "number", "exclusiveMinimum": 0},
-            "initial_states": matrix, "samples": {"type": "integer"}, "alpha": number, "steps": {"type": "integer"},
-        }, spec.SIMULATE_KEYS), {"type": "null"}]},
+            "horizon": number, "initial_states": matrix, "samples": {"type": "integer"}, "alpha": number,
+            "steps": {"type": "integer"},
+        }, spec.SIMULATE_KEYS, bounds=spec.SIMULATE_BOUNDS), {"type": "null"}]},
         "plot": {"anyOf": [_closed({
             "axes": {"type": "array", "items": {"type": "string"}, "minItems": 2, "maxItems": 2},
             "fix": {"type": "object", "additionalProperties": number},

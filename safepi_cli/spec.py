@@ -62,8 +62,14 @@ OPTION_TYPES: dict[str, type | tuple[type, ...]] = {
 # the field definitions below are the strict parser's and the JSON Schema's (safepi_cli.schema) single source
 OPTION_CHOICES: dict[str, tuple[str, ...]] = {"monotone": ("global", "local", "off"), "solver": ("clarabel", "scs", "mosek")}
 CASELESS_OPTIONS = ("solver",)  # the choice is matched ignoring case
-POSITIVE_OPTIONS = ("K_delta", "tolerance", "gram_margin", "eps_V", "eps_h")
-NONNEGATIVE_OPTIONS = ("max_iterations", "alternation_rounds", "barrier_rounds")
+#: bounds of the numeric options, inclusive, except that a float lower bound is exclusive (0.0: "positive")
+OPTION_BOUNDS: dict[str, tuple[float, float]] = {
+    "K_delta": (0.0, math.inf), "tolerance": (0.0, math.inf), "gram_margin": (0.0, math.inf),
+    "eps_V": (0.0, math.inf), "eps_h": (0.0, math.inf),
+    "max_iterations": (0, math.inf), "alternation_rounds": (0, math.inf), "barrier_rounds": (0, math.inf),
+}
+#: bounds of the ``simulate`` fields (as OPTION_BOUNDS)
+SIMULATE_BOUNDS: dict[str, tuple[float, float]] = {"horizon": (0.0, math.inf)}
 DEGREE_RANGE = (0, 12)
 DEGREE_MINIMA = {"value": 2, "barrier": 1}
 COST_KEYS = {"q", "R"}
@@ -273,6 +279,18 @@ def parse_problem(
     )
 
 
+def within(v: float, bounds: tuple[float, float]) -> bool:
+    """``v`` inside ``bounds = (lo, hi)``: ``lo < v <= hi`` for a float ``lo``, ``lo <= v <= hi`` for an int."""
+    lo, hi = bounds
+    return (v > lo if isinstance(lo, float) else v >= lo) and v <= hi
+
+
+def bounds_text(bounds: tuple[float, float]) -> str:
+    lo, hi = bounds
+    low = ("positive" if lo == 0 else f"> {lo:g}") if isinstance(lo, float) else ("non-negative" if lo == 0 else f">= {lo}")
+    return low if math.isinf(hi) else f"{low} and <= {hi:g}"
+
+
 def _split_affine(full: Poly, n: int, m: int, P: _Ctx, field_: str, inputs: list[str]) -> tuple[Poly, list[Poly]]:
     states_names = full.names[:n]
     uexp = full.exps[:, n:]
@@ -393,13 +411,10 @@ class _Ctx:
         for k, choices in OPTION_CHOICES.items():
             if k in d and (d[k].lower() if k in CASELESS_OPTIONS else d[k]) not in choices:
                 raise self.err(f"options.{k}", f"must be {', '.join(choices[:-1])} or {choices[-1]}")
-        for k in POSITIVE_OPTIONS:
-            if k in d and d[k] <= 0:
+        for k, b in OPTION_BOUNDS.items():
+            if k in d and not within(d[k], b):
                 why = " (C1 and C5 need a strict margin)" if k in ("eps_V", "eps_h") else ""
-                raise self.err(f"options.{k}", f"must be positive{why}")
-        for k in NONNEGATIVE_OPTIONS:
-            if k in d and d[k] < 0:
-                raise self.err(f"options.{k}", "must be non-negative")
+                raise self.err(f"options.{k}", f"must be {bounds_text(b)}{why}")
         vals = {k: (float(v) if OPTION_TYPES[k] == (int, float) else v) for k, v in d.items()}
         if "solver" in vals:
             vals["solver"] = vals["solver"].lower()
@@ -410,8 +425,9 @@ class _Ctx:
             raise self.err("simulate", "must be a mapping")
         self.keys(d, "simulate", SIMULATE_KEYS)
         out = dict(d)
-        if "horizon" in d and (not isinstance(d["horizon"], (int, float)) or d["horizon"] <= 0):
-            raise self.err("simulate.horizon", "must be a positive number")
+        for k, b in SIMULATE_BOUNDS.items():
+            if k in d and (isinstance(d[k], bool) or not isinstance(d[k], (int, float)) or not within(d[k], b)):
+                raise self.err(f"simulate.{k}", f"must be a number, {bounds_text(b)}")
         if "initial_states" in d:
             try:
                 arr = np.array(d["initial_states"], dtype=float)

@@ -108,6 +108,11 @@ class Controller:
     def m(self) -> int:
         return len(self.inputs)
 
+    @property
+    def bounded(self) -> bool:
+        """True when some input has a finite bound (the filter then clips along its optimal path)."""
+        return self.input_bounds is not None and any(np.isfinite(b).any() for b in self.input_bounds)
+
 
 @dataclass
 class FilterPolys:
@@ -132,12 +137,21 @@ def _input_bounds(P: dict[str, Any], inputs: tuple[str, ...]) -> list[tuple[floa
     raw = P.get("input_bounds")
     if not raw:
         return None
-    if not isinstance(raw, dict):
-        raise InputError("problem.input_bounds: expected a mapping {input: [lo, hi]}")
+    if isinstance(raw, list) and len(raw) == len(inputs):
+        raw = dict(zip(inputs, raw, strict=True))
+    if not isinstance(raw, dict) or set(raw) - set(inputs):
+        raise InputError("problem.input_bounds: expected a mapping {input: [lo, hi]} over the inputs")
     out = []
     for u in inputs:
-        lo, hi = raw.get(u, [-np.inf, np.inf])
-        out.append((float(lo), float(hi)))
+        b = raw.get(u)
+        try:
+            lo, hi = (-np.inf, np.inf) if b is None else (float(b[0]), float(b[1]))
+        except (TypeError, ValueError, IndexError, KeyError):
+            raise InputError(f"problem.input_bounds.{u}: expected [lo, hi]") from None
+        if not (np.isnan(lo) or np.isnan(hi)) and lo <= 0 <= hi:
+            out.append((lo, hi))
+        else:
+            raise InputError(f"problem.input_bounds.{u}: need lo <= 0 <= hi, got [{lo}, {hi}]")
     return out
 
 
@@ -225,9 +239,8 @@ def load_controller(path: str | Path, iterate: int | None = None, verify: bool =
 
 def filter_polys(ctl: Controller) -> FilterPolys:
     """The polynomials of the closed-form CBF filter (see the module docstring)."""
-    if ctl.input_bounds is not None and any(np.isfinite(b).any() for b in ctl.input_bounds):
-        raise InputError("--filter: the result has input bounds; the bounded filter (a QP) is not implemented: "
-                         "export without --filter, or filter with your own QP")
+    if ctl.bounded and np.count_nonzero(ctl.R - np.diag(np.diag(ctl.R))):
+        raise InputError("--filter: with input bounds the filter is exported for a diagonal R only (R is not)")
     grad = ctl.h.gradient()
     zero = Poly.zero(ctl.states)
     a = []
@@ -370,6 +383,13 @@ def _header_lines(ctl: Controller, with_filter: bool) -> list[str]:
             "  The certified policy satisfies the constraint everywhere, so it is feasible at every x; any input",
             "  satisfying it keeps S forward invariant (up to floating-point rounding).",
         ]
+        if ctl.bounded:
+            lines += [
+                "  With the input bounds (R diagonal) the filter minimizes over the box as well: u = clip(u_nom +",
+                "  lam R^-1 a') with lam >= 0 the first root of b + a u (piecewise linear: exact, no iterations);",
+                "  where no input in the box satisfies the constraint it returns the input closest to it (C: 0).",
+                "  The box contains a feasible input wherever the certified policy respects the bounds.",
+            ]
     return [ln.replace("*/", "* /") for ln in lines]
 
 
@@ -391,6 +411,7 @@ def _quantities(ctl: Controller, with_filter: bool) -> dict[str, Any]:
 def emit_c(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
     """``NAME.h`` and ``NAME.c``: no dependencies, ``double`` in and out, Horner form."""
     N = ctl.name
+    NU = f"{N.upper()}_NU"
     q = _quantities(ctl, with_filter)
     lang = _Lang(lambda i: f"x[{i}]")
     head = "/*\n" + _comment(_header_lines(ctl, with_filter), " *") + " */\n"
@@ -406,8 +427,9 @@ def emit_c(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
           "/* h(x): the barrier; the safe set is {h >= 0}. */", f"double {N}_barrier(const double *x);",
           "/* u = u(x): the certified safe policy; writes u[NU]. */", f"void {N}_policy(const double *x, double *u);"]
     if with_filter:
-        h += ["/* u = filter(x, u_nom): the CBF filter of a nominal input u_nom[NU]; writes u[NU]. */",
-              f"void {N}_filter(const double *x, const double *u_nom, double *u);"]
+        h += ["/* u = filter(x, u_nom): the CBF filter of a nominal input u_nom[NU]; writes u[NU]. Returns 1 when u",
+              " * satisfies the constraint, 0 when no input within the bounds does (u is then the closest one). */",
+              f"int {N}_filter(const double *x, const double *u_nom, double *u);"]
     h += ["", "#ifdef __cplusplus", "}", "#endif", "", f"#endif /* {guard} */", ""]
     c = [head, "#include <math.h>", f'#include "{N}.h"', ""]
     if ctl.input_bounds is not None:
@@ -428,13 +450,118 @@ def emit_c(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
     if with_filter:
         fq = q["filter"]
         lines: list[str] = []
-        if ctl.m:
+        if ctl.bounded:
+            c += _c_bounded_helpers(ctl)
+            lines = [f"    double a[{NU}], tmp[{NU}];"] + [f"    a[{j}] = {render(t, lang)};" for j, t in enumerate(fq["a"])]
+            lines += [f"    const double b = {render(fq['b'], lang)};", _C_BOUNDED_BODY.replace("NAME", N).replace("NU", NU)]
+        elif ctl.m:
             lines = [f"    const double den = {render(fq['den'], lang)};", f"    double psi = {render(fq['b'], lang)};"]
             lines += [f"    psi += ({render(t, lang)}) * u_nom[{j}];" for j, t in enumerate(fq["a"])]
             lines += ["    const double lam = (psi < 0.0 && den > 0.0) ? -psi / den : 0.0;"]
             lines += [f"    u[{j}] = u_nom[{j}] + lam * ({render(t, lang)});" for j, t in enumerate(fq["w"])]
-        c += [f"void {N}_filter(const double *x, const double *u_nom, double *u)", *body(lines, ("x", "u_nom", "u"))]
+        if not ctl.bounded:
+            lines.append("    return 1;")
+        c += [f"int {N}_filter(const double *x, const double *u_nom, double *u)", *body(lines, ("x", "u_nom", "u"))]
     return {f"{N}.h": "\n".join(h), f"{N}.c": "\n".join(c)}
+
+
+_C_BOUNDED_BODY = """\
+    double phi = NAME_path_(a, b, u_nom, 0.0, u);
+    if (phi >= 0.0)
+        return 1;
+    double best = b; /* the largest b + a u over the box */
+    for (int j = 0; j < NU; j++)
+        best += a[j] > 0.0 ? a[j] * NAME_u_max[j] : (a[j] < 0.0 ? a[j] * NAME_u_min[j] : 0.0);
+    if (!(best >= 0.0)) { /* no input within the bounds satisfies the constraint: the closest one */
+        for (int j = 0; j < NU; j++)
+            u[j] = a[j] > 0.0 ? NAME_u_max[j] : (a[j] < 0.0 ? NAME_u_min[j] : NAME_clip_(u_nom[j], j));
+        return 0;
+    }
+    /* phi(lam) = b + a u(lam) is non-decreasing and piecewise linear in lam; find its first root */
+    double tlo = 0.0, plo = phi, thi = HUGE_VAL;
+    for (int j = 0; j < NU; j++) {
+        if (a[j] == 0.0)
+            continue;
+        for (int s = 0; s < 2; s++) {
+            const double bound = s ? NAME_u_max[j] : NAME_u_min[j];
+            const double t = (bound - u_nom[j]) * NAME_r_[j] / a[j];
+            if (!isfinite(t) || !(t > 0.0))
+                continue;
+            const double p = NAME_path_(a, b, u_nom, t, tmp);
+            if (p < 0.0) {
+                if (t > tlo) {
+                    tlo = t;
+                    plo = p;
+                }
+            } else if (t < thi) {
+                thi = t;
+            }
+        }
+    }
+    const double tm = thi < HUGE_VAL ? 0.5 * (tlo + thi) : tlo + 1.0;
+    double slope = 0.0; /* of phi on (tlo, thi): the inputs not at a bound */
+    for (int j = 0; j < NU; j++) {
+        const double v = u_nom[j] + tm * a[j] / NAME_r_[j];
+        if (v > NAME_u_min[j] && v < NAME_u_max[j])
+            slope += a[j] * a[j] / NAME_r_[j];
+    }
+    double lam = slope > 0.0 ? tlo - plo / slope : thi;
+    if (lam > thi)
+        lam = thi;
+    NAME_path_(a, b, u_nom, lam, u);
+    return 1;"""
+
+
+def _c_bounded_helpers(ctl: Controller) -> list[str]:
+    N, NU = ctl.name, f"{ctl.name.upper()}_NU"
+    r = ", ".join(repr(float(v)) for v in np.diag(ctl.R))
+    return [
+        f"static const double {N}_r_[{NU}] = {{{r}}}; /* the diagonal of R */", "",
+        f"static double {N}_clip_(double v, int j)", "{",
+        f"    return v < {N}_u_min[j] ? {N}_u_min[j] : (v > {N}_u_max[j] ? {N}_u_max[j] : v);", "}", "",
+        "/* u = clip(u_nom + lam R^-1 a'), the optimal path; returns b + a u */",
+        f"static double {N}_path_(const double *a, double b, const double *u_nom, double lam, double *u)", "{",
+        "    double phi = b;", f"    for (int j = 0; j < {NU}; j++) {{",
+        f"        u[j] = {N}_clip_(u_nom[j] + lam * a[j] / {N}_r_[j], j);", "        phi += a[j] * u[j];", "    }",
+        "    return phi;", "}", "",
+    ]
+
+
+_PY_BOUNDED = """
+
+def _path(a, b, u_nom, lam):
+    \"\"\"u = clip(u_nom + lam R^-1 a'), the optimal path, and b + a u.\"\"\"
+    u = np.clip(u_nom + lam[..., None] * a / R_DIAG, U_MIN, U_MAX)
+    return u, b + np.sum(a * u, axis=-1)
+
+
+def _bounded_filter(a, b, u_nom):
+    \"\"\"min ||u - u_nom||_R^2 s.t. b + a u >= 0 and U_MIN <= u <= U_MAX (R diagonal): the first root of the
+    non-decreasing piecewise-linear phi(lam) = b + a u(lam); where no input in the box satisfies the constraint,
+    the one closest to it.\"\"\"
+    zero = np.zeros(b.shape)
+    u0, phi = _path(a, b, u_nom, zero)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        best = b + np.sum(np.where(a > 0, a * U_MAX, np.where(a < 0, a * U_MIN, 0.0)), axis=-1)
+        T = np.concatenate([(U_MIN - u_nom) * R_DIAG / a, (U_MAX - u_nom) * R_DIAG / a], axis=-1)
+    valid = np.isfinite(T) & (T > 0)
+    T = np.where(valid, T, 0.0)
+    UT = np.clip(u_nom[..., None, :] + T[..., :, None] * (a / R_DIAG)[..., None, :], U_MIN, U_MAX)
+    PT = b[..., None] + np.sum(a[..., None, :] * UT, axis=-1)
+    below = valid & (PT < 0)
+    tlo = np.max(np.where(below, T, 0.0), axis=-1, initial=0.0)
+    k = np.argmax(np.where(below, T, -1.0), axis=-1)
+    plo = np.where(tlo > 0, np.take_along_axis(PT, k[..., None], axis=-1)[..., 0], phi)
+    thi = np.min(np.where(valid & (PT >= 0), T, np.inf), axis=-1, initial=np.inf)
+    tm = np.where(np.isfinite(thi), 0.5 * (tlo + thi), tlo + 1.0)
+    v = u_nom + tm[..., None] * a / R_DIAG
+    slope = np.sum(np.where((v > U_MIN) & (v < U_MAX), a * a / R_DIAG, 0.0), axis=-1)
+    lam = np.minimum(np.where(slope > 0, tlo - plo / np.where(slope > 0, slope, 1.0), thi), thi)
+    act = (phi < 0) & (best >= 0)
+    u, _ = _path(a, b, u_nom, np.where(act, lam, 0.0))
+    closest = np.where(a > 0, U_MAX, np.where(a < 0, U_MIN, u0))
+    return np.where(((phi < 0) & ~(best >= 0))[..., None], closest, u)
+"""
 
 
 def emit_python(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
@@ -450,8 +577,11 @@ def emit_python(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
     doc = '"""' + text + '\n"""'
     L = [doc, "", "import numpy as np", "",
          f"NAME = {ctl.name!r}", f"STATES = {tuple(ctl.states)!r}", f"INPUTS = {tuple(ctl.inputs)!r}",
-         f"PROVENANCE = {dict(sorted(ctl.provenance.items()))!r}", f"INPUT_BOUNDS = {_py_bounds(ctl.input_bounds)}",
-         "", "",
+         f"PROVENANCE = {dict(sorted(ctl.provenance.items()))!r}", f"INPUT_BOUNDS = {_py_bounds(ctl.input_bounds)}"]
+    if with_filter and ctl.bounded:
+        L += [f"R_DIAG = np.array({[float(v) for v in np.diag(ctl.R)]!r})",
+              "U_MIN = np.array([b[0] for b in INPUT_BOUNDS])", "U_MAX = np.array([b[1] for b in INPUT_BOUNDS])"]
+    L += ["", "",
          "def _split(x):",
          "    x = np.asarray(x, dtype=float)",
          f"    if x.shape[-1:] != ({ctl.n},):",
@@ -474,12 +604,17 @@ def emit_python(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
               f"    den = _full(x, {render(fq['den'], lang)})",
               f"    psi = _full(x, {render(fq['b'], lang)})"]
         L += [f"    psi = psi + ({render(t, lang)}) * u_nom[..., {j}]" for j, t in enumerate(fq["a"])]
-        L += ["    lam = np.where((psi < 0) & (den > 0), -psi / np.where(den > 0, den, 1.0), 0.0)"]
-        if ctl.m:
-            L += ["    w = np.stack([" + ", ".join(f"_full(x, {render(t, lang)})" for t in fq["w"]) + "], axis=-1)",
+        if ctl.bounded:
+            L += ["    a = np.stack([" + ", ".join(f"_full(x, {render(t, lang)})" for t in fq["a"]) + "], axis=-1)",
+                  "    return _bounded_filter(a, _full(x, " + render(fq["b"], lang) + "), np.broadcast_to(u_nom, a.shape))"]
+        elif ctl.m:
+            L += ["    lam = np.where((psi < 0) & (den > 0), -psi / np.where(den > 0, den, 1.0), 0.0)",
+                  "    w = np.stack([" + ", ".join(f"_full(x, {render(t, lang)})" for t in fq["w"]) + "], axis=-1)",
                   "    return u_nom + lam[..., None] * w"]
         else:
             L += ["    return u_nom"]
+        if ctl.bounded:
+            L += [_PY_BOUNDED.rstrip("\n")]
     return {f"{N}.py": "\n".join(L) + "\n"}
 
 
@@ -494,6 +629,7 @@ def casadi_functions(ctl: Controller, with_filter: bool = False) -> dict[str, An
     """CasADi Functions of the controller: ``NAME(x) -> (value, barrier, policy)`` and ``NAME_filter(x, u_nom)``."""
     import casadi as ca
 
+    _unbounded_only(ctl, with_filter, "casadi")
     q = _quantities(ctl, with_filter)
     x = ca.SX.sym("x", ctl.n)
     xs = [x[i] for i in range(ctl.n)]
@@ -532,9 +668,15 @@ def emit_casadi(ctl: Controller, with_filter: bool = False) -> dict[str, bytes |
     return out
 
 
+def _unbounded_only(ctl: Controller, with_filter: bool, to: str) -> None:
+    if with_filter and ctl.bounded:
+        raise InputError(f"--filter: with input bounds the filter is exported to c and python only, not {to}")
+
+
 def emit_matlab(ctl: Controller, with_filter: bool = False) -> dict[str, str]:
     """``NAME_value.m``, ``NAME_barrier.m``, ``NAME_policy.m`` (and ``NAME_filter.m``): x is n-by-K."""
     N = ctl.name
+    _unbounded_only(ctl, with_filter, "matlab")
     q = _quantities(ctl, with_filter)
     lang = _Lang(lambda i: f"x{i + 1}", ".*", "NaN")
     head = _comment(_header_lines(ctl, with_filter), "%")

@@ -88,11 +88,11 @@ int main(void) {{
         for (int i = 0; i < {name.upper()}_NX; i++) if (scanf("%lf", &x[i]) != 1) return 0;
         for (int j = 0; j < {name.upper()}_NU; j++) if (scanf("%lf", &un[j]) != 1) return 1;
         {name}_policy(x, u);
-        {name}_filter(x, un, uf);
+        const int ok = {name}_filter(x, un, uf);
         printf("%.17g %.17g", {name}_value(x), {name}_barrier(x));
         for (int j = 0; j < {name.upper()}_NU; j++) printf(" %.17g", u[j]);
         for (int j = 0; j < {name.upper()}_NU; j++) printf(" %.17g", uf[j]);
-        printf("\\n");
+        printf(" %d\\n", ok);
     }}
 }}
 """)
@@ -118,7 +118,7 @@ def test_c_code_matches_the_result(ex1: Path, tmp_path: Path) -> None:
     stdin = "\n".join(" ".join(repr(float(v)) for v in row) for row in np.hstack([ref.X, Un]))
     res = subprocess.run([str(exe)], input=stdin, capture_output=True, text=True, check=True)
     Y = np.array([[float(v) for v in ln.split()] for ln in res.stdout.splitlines()])
-    assert Y.shape == (1000, 6)
+    assert Y.shape == (1000, 7) and np.all(Y[:, 6] == 1)
     ref.check(ref.V, Y[:, 0])
     ref.check(ref.h, Y[:, 1])
     for j in range(2):
@@ -313,7 +313,7 @@ def test_no_unsafe_set_and_input_bounds(tmp_path: Path) -> None:
     np.testing.assert_array_equal(Y[:, 3], Un[:, 0])
     np.testing.assert_allclose(Y[:, 0], res.value(X), rtol=1e-12)
     np.testing.assert_allclose(Y[:, 2], res.policy(X)[:, 0], rtol=1e-12, atol=1e-15)
-    # a result carrying input bounds (the actuator-limits issue): constants in C; the bounded filter is refused
+    # a result carrying input bounds (the actuator-limits issue): constants in C
     data = json.loads(res.path.read_text())
     data["problem"]["input_bounds"] = {"u": [-2.5, 4.0]}
     bounded = tmp_path / "bounded.json"
@@ -321,6 +321,55 @@ def test_no_unsafe_set_and_input_bounds(tmp_path: Path) -> None:
     export(bounded, "c", tmp_path / "b", verify=False)
     src = (tmp_path / "b" / "lqr_2.c").read_text()
     assert "const double lqr_2_u_min[LQR_2_NU] = {-2.5};" in src and "const double lqr_2_u_max[LQR_2_NU] = {4.0};" in src
-    r = CliRunner().invoke(app, ["export", str(bounded), "--to", "c", "--filter", "--no-verify", "--out",
-                                 str(tmp_path / "bf")])
-    assert r.exit_code == 2 and "input bounds" in r.output
+
+
+def test_bounded_filter_is_the_box_qp(ex1: Path, tmp_path: Path) -> None:
+    """With input bounds the C and Python filters solve min ||u - u_nom||_R^2 s.t. C4's constraint and the box
+    (compared with Clarabel through cvxpy), and report the points where no input in the box satisfies it."""
+    import cvxpy as cp
+
+    ref = Reference(ex1)
+    data = json.loads(ex1.read_text())
+    lo, hi = np.array([-1.5, -1.0]), np.array([1.5, 2.0])
+    data["problem"]["input_bounds"] = {"u1": [-1.5, 1.5], "u2": [-1.0, 2.0]}
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(data))
+    export(path, "c", tmp_path / "c", with_filter=True, verify=False)
+    export(path, "python", tmp_path / "py", with_filter=True, verify=False)
+    r = CliRunner().invoke(app, ["export", str(path), "--to", "matlab", "--filter", "--no-verify", "--out",
+                                 str(tmp_path / "m")])
+    assert r.exit_code == 2 and "c and python only" in r.output
+    exe = _compile(tmp_path / "c", "example1", tmp_path)
+    X = np.random.default_rng(7).uniform(-3, 3, size=(1000, 2))  # beyond the safe set too: infeasible points
+    Un = np.random.default_rng(6).normal(scale=3.0, size=(X.shape[0], 2))
+    stdin = "\n".join(" ".join(repr(float(v)) for v in row) for row in np.hstack([X, Un]))
+    Y = np.array([[float(v) for v in ln.split()] for ln in subprocess.run(
+        [str(exe)], input=stdin, capture_output=True, text=True, check=True).stdout.splitlines()])
+    Uc, ok = Y[:, 4:6], Y[:, 6] == 1
+    Up = _import(tmp_path / "py" / "example1.py").safety_filter(X, Un)
+    np.testing.assert_allclose(Up, Uc, rtol=1e-12, atol=1e-12)
+    assert np.all((Uc >= lo) & (Uc <= hi))
+    # where the box holds an input satisfying psi >= 0 (independently: max over the box of psi)
+    grad = np.stack([g.evaluate(X) for g in ref.h.gradient()], axis=1)
+    a = np.stack([sum(grad[:, i] * ref.pd.g[i][j].evaluate(X) for i in range(2)) for j in range(2)], axis=1)
+    b = ref.psi(X, np.zeros_like(Un))
+    best = b + np.where(a > 0, a * hi, a * lo).sum(axis=1)
+    np.testing.assert_array_equal(ok, best >= 0)
+    assert ok.sum() > 100 and (~ok).sum() > 10, (ok.sum(), (~ok).sum())
+    np.testing.assert_array_equal(Uc[~ok], np.where(a > 0, hi, lo)[~ok])
+    psi = ref.psi(X, Uc)
+    assert np.all(psi[ok] >= -1e-9 * (1 + np.abs(b[ok])))
+    clipped = np.clip(Un, lo, hi)
+    keep = ok & (ref.psi(X, clipped) >= 0)
+    np.testing.assert_array_equal(Uc[keep], clipped[keep])
+    act = np.nonzero(ok & ~keep)[0][:60]
+    assert len(act) >= 30
+    Rd = np.diag(ref.pd.R)
+    u = cp.Variable(2)
+    un_p, a_p, b_p = cp.Parameter(2), cp.Parameter(2), cp.Parameter()
+    qp = cp.Problem(cp.Minimize(cp.sum(cp.multiply(Rd, cp.square(u - un_p)))), [a_p @ u + b_p >= 0, u >= lo, u <= hi])
+    for k in act:
+        un_p.value, a_p.value, b_p.value = Un[k], a[k], float(b[k])
+        qp.solve(solver=cp.CLARABEL)
+        assert qp.status == "optimal"
+        np.testing.assert_allclose(Uc[k], u.value, atol=1e-6 * (1 + np.abs(u.value).max()))

@@ -15,6 +15,10 @@ shortest round-trip text, so the code holds the very binary64 numbers that were 
   certified Z.  The certified policy satisfies it everywhere (C4 is an SOS identity), so the constraint is
   feasible at every x, and where ``a = 0`` it holds for any u (``psi = C4 >= 0``).  Any input with
   ``psi >= 0`` keeps S forward invariant (the comparison argument of C4), hence keeps the unsafe sets away.
+  With input bounds ``lo <= u <= hi`` (R diagonal; C and Python only) the minimizer over the box as well is
+  ``u(lam) = clip(u_nom + lam R^-1 a', lo, hi)`` with lam >= 0 the first root of the non-decreasing,
+  piecewise-linear ``psi(x, u(lam))``, found exactly from its breakpoints; where no input of the box satisfies
+  the constraint the filter returns the box input that comes closest (and the C function returns 0).
 
 Polynomials are emitted in nested Horner form (variable by variable), one function per quantity; the output
 is deterministic (no time stamps) and states its provenance: result file and sha256, iterate, safepi version

@@ -271,8 +271,36 @@ def test_tampered_or_failed_result_is_refused(ex1: Path, tmp_path: Path) -> None
     fpath.write_text(json.dumps(failed))
     r = runner.invoke(app, ["export", str(fpath), "--to", "json", "--out", str(tmp_path / "f")])
     assert r.exit_code == 1 and "--iterate" in r.output and not (tmp_path / "f").exists()
-    r = runner.invoke(app, ["export", str(fpath), "--to", "json", "--iterate", "2", "--out", str(tmp_path / "f")])
+
+
+def test_a_failed_run_exports_a_certified_iterate_on_request(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A run that fails at iteration 2 (as in test_solve) keeps iterates 0 and 1: export refuses the run, exports
+    iterate 1 when asked, and that code evaluates iterate 1's V."""
+    from safepi_cli import synthesis
+    from safepi_cli.errors import InfeasibleError
+
+    real = synthesis.Synthesis._iteration
+
+    def failing(self, i, prev):
+        if i == 2:
+            raise InfeasibleError("iteration 2: forced failure", condition="C2")
+        return real(self, i, prev)
+
+    monkeypatch.setattr(synthesis.Synthesis, "_iteration", failing)
+    from safepi_cli.pipeline import solve
+    from safepi_cli.spec import load_problem
+
+    out = solve(load_problem(ROOT / "problems" / "example1.yaml"), tmp_path)
+    assert out.data["status"] == "failed" and [it["index"] for it in out.data["iterates"]] == [0, 1]
+    runner = CliRunner()
+    r = runner.invoke(app, ["export", str(out.path), "--to", "python", "--out", str(tmp_path / "a")])
+    assert r.exit_code == 1 and "status 'failed'" in r.output
+    r = runner.invoke(app, ["export", str(out.path), "--to", "python", "--iterate", "1", "--out", str(tmp_path / "b")])
     assert r.exit_code == 0, r.output
+    mod = _import(tmp_path / "b" / "example1.py")
+    V1 = poly_from_json(out.data["iterates"][1]["V"], ("x1", "x2"), "V1")
+    X = np.random.default_rng(8).uniform(-1, 1, size=(200, 2))
+    np.testing.assert_allclose(mod.value(X), V1.evaluate(X), rtol=1e-12, atol=1e-14)
 
 
 def test_lie_derivative_of_the_filter_is_c4(ex1: Path) -> None:

@@ -222,12 +222,19 @@ def test_matlab_and_json(ex1: Path, tmp_path: Path) -> None:
     assert {p.name for p in out.files} >= {"example1_value.m", "example1_barrier.m", "example1_policy.m",
                                           "example1_filter.m"}
     # evaluate the MATLAB expressions (x1 = x(1,:) ..., element-wise products) on the test points
-    text = (tmp_path / "m" / "example1_value.m").read_text()
-    assert text.startswith("function v = example1_value(x)\n")
-    line = next(ln for ln in text.splitlines() if ln.startswith("v = zeros(1, K) + "))
-    expr = line.removeprefix("v = zeros(1, K) + ").removesuffix(";").replace(".*", "*")
-    got = eval(expr, {"x1": ref.X[:, 0], "x2": ref.X[:, 1]})  # noqa: S307 - our own generated text
-    ref.check(ref.V, got)
+    env = {"x1": ref.X[:, 0], "x2": ref.X[:, 1]}
+
+    def matlab_rhs(file: str, lhs: str) -> np.ndarray:
+        text = (tmp_path / "m" / file).read_text()
+        line = next(ln for ln in text.splitlines() if ln.startswith(f"{lhs} = zeros(1, K) + "))
+        expr = line.removeprefix(f"{lhs} = zeros(1, K) + ").removesuffix(";").replace(".*", "*")
+        return eval(expr, dict(env))  # noqa: S307 - our own generated text, as Python (same operators)
+
+    assert (tmp_path / "m" / "example1_value.m").read_text().startswith("function v = example1_value(x)\n")
+    ref.check(ref.V, matlab_rhs("example1_value.m", "v"))
+    ref.check(ref.h, matlab_rhs("example1_barrier.m", "h"))
+    for j in range(2):
+        ref.check(ref.u[j], matlab_rhs("example1_policy.m", f"u({j + 1},:)"))
     export(ex1, "json", tmp_path / "j")
     d = json.loads((tmp_path / "j" / "example1.json").read_text())
     assert d["value"] == ref.iterate["V"] and d["barrier"] == ref.iterate["h"] and d["policy"] == ref.iterate["policy"]

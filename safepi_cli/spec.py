@@ -66,8 +66,19 @@ OPTION_TYPES: dict[str, type | tuple[type, ...]] = {
     "alternation_rounds": int, "barrier_rounds": int, "solver": str, "seed": int, "scale_states": bool,
     "max_gram_size": int,
 }
+# the field definitions below are the strict parser's and the JSON Schema's (safepi_cli.schema) single source
+OPTION_CHOICES: dict[str, tuple[str, ...]] = {"monotone": ("global", "local", "off"), "solver": ("clarabel", "scs", "mosek")}
+CASELESS_OPTIONS = ("solver",)  # the choice is matched ignoring case
+DEGREE_RANGE = (0, 12)
+DEGREE_MINIMA = {"value": 2, "barrier": 1}
+COST_KEYS = {"q", "R"}
+PLOT_KEYS = {"axes", "fix"}
+CLAIM_KEYS = {"policy", "barrier", "value"}
+SIMULATE_KEYS = {"horizon", "initial_states", "samples", "alpha", "steps"}
+NAME_PATTERN = _FILE_NAME.pattern
+IDENTIFIER_PATTERN = _NAME.pattern
 
-#: documented bounds of the numeric options (inclusive; a lower bound of 0 for a float means "positive")
+#: documented bounds of the numeric options, inclusive, except that a float lower bound is exclusive (0.0: "positive")
 OPTION_BOUNDS: dict[str, tuple[float, float]] = {
     "K_delta": (0.0, 1e12), "max_iterations": (0, 200), "tolerance": (0.0, 1.0), "eps_V": (0.0, 1.0),
     "eps_h": (0.0, 1e3), "gram_margin": (0.0, 1e-2), "alternation_rounds": (0, 50), "barrier_rounds": (0, 50),
@@ -287,7 +298,7 @@ def parse_problem(
     if m > 0:
         if not isinstance(cost, dict):
             raise P.err("cost", "required when there are inputs: {q: EXPR, R: MATRIX}")
-        P.keys(cost, "cost", {"q", "R"})
+        P.keys(cost, "cost", COST_KEYS)
         if "q" not in cost:
             raise P.err("cost.q", "missing")
         q = P.poly(cost["q"], states, "cost.q")
@@ -299,7 +310,7 @@ def parse_problem(
     elif cost is not None:
         if not isinstance(cost, dict):
             raise P.err("cost", "must be a mapping {q: EXPR}")
-        P.keys(cost, "cost", {"q", "R"})
+        P.keys(cost, "cost", COST_KEYS)
         if "q" in cost:
             q = P.poly(cost["q"], states, "cost.q")
 
@@ -331,16 +342,16 @@ def parse_problem(
 
     domain = P.domain(data.get("domain"), n)
     degrees = P.degrees(data.get("degrees", {}) or {})
-    opts_raw = dict(data.get("options", {}) or {})
     if not isinstance(data.get("options", {}) or {}, dict):
         raise P.err("options", "must be a mapping")
+    opts_raw = dict(data.get("options", {}) or {})
     opts_raw.update(overrides or {})
     options = P.options(opts_raw)
     simulate = P.simulate(data.get("simulate", {}) or {}, n)
     plot = data.get("plot", {}) or {}
     if not isinstance(plot, dict):
         raise P.err("plot", "must be a mapping {axes: [xi, xj], fix: {...}}")
-    P.keys(plot, "plot", {"axes", "fix"})
+    P.keys(plot, "plot", PLOT_KEYS)
     for a in plot.get("axes", []) or []:
         if a not in states:
             raise P.err("plot.axes", f"{a!r} is not a state")
@@ -351,7 +362,7 @@ def parse_problem(
     if claim is not None:
         if not isinstance(claim, dict):
             raise P.err("claim", "must be a mapping {policy: {...}, barrier: EXPR, value: EXPR}")
-        P.keys(claim, "claim", {"policy", "barrier", "value"})
+        P.keys(claim, "claim", CLAIM_KEYS)
     desc = data.get("description", "") or ""
     return Problem(
         name=name, description=str(desc), states=tuple(states), inputs=tuple(inputs), f=f, g=g,
@@ -359,6 +370,18 @@ def parse_problem(
         initial_policy=policy, domain=domain, degrees=degrees, options=options, simulate=simulate,
         plot=plot, expect=expect, claim=claim, path=where, raw=data,
     )
+
+
+def within(v: float, bounds: tuple[float, float]) -> bool:
+    """``v`` inside ``bounds = (lo, hi)``: ``lo < v <= hi`` for a float ``lo``, ``lo <= v <= hi`` for an int."""
+    lo, hi = bounds
+    return (v > lo if isinstance(lo, float) else v >= lo) and v <= hi
+
+
+def bounds_text(bounds: tuple[float, float]) -> str:
+    lo, hi = bounds
+    low = ("positive" if lo == 0 else f"> {lo:g}") if isinstance(lo, float) else ("non-negative" if lo == 0 else f">= {lo}")
+    return low if math.isinf(hi) else f"{low} and <= {hi:g}"
 
 
 def _split_affine(full: Poly, n: int, m: int, P: _Ctx, field_: str, inputs: list[str]) -> tuple[Poly, list[Poly]]:
@@ -451,19 +474,18 @@ class _Ctx:
     def degrees(self, d: Any) -> Degrees:
         if not isinstance(d, dict):
             raise self.err("degrees", "must be a mapping")
-        self.keys(d, "degrees", {"value", "barrier", "safe_input", "multiplier"})
+        self.keys(d, "degrees", set(Degrees.__dataclass_fields__))
         vals: dict[str, Any] = {}
         for k, v in d.items():
             if k == "multiplier" and v in (None, "auto"):
                 continue
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0 or v > 12:
-                raise self.err(f"degrees.{k}", "must be an integer from 0 to 12")
+            if isinstance(v, bool) or not isinstance(v, int) or not DEGREE_RANGE[0] <= v <= DEGREE_RANGE[1]:
+                raise self.err(f"degrees.{k}", f"must be an integer from {DEGREE_RANGE[0]} to {DEGREE_RANGE[1]}")
             vals[k] = v
         deg = Degrees(**vals)
-        if deg.value < 2:
-            raise self.err("degrees.value", "must be at least 2")
-        if deg.barrier < 1:
-            raise self.err("degrees.barrier", "must be at least 1")
+        for k, lo in DEGREE_MINIMA.items():
+            if getattr(deg, k) < lo:
+                raise self.err(f"degrees.{k}", f"must be at least {lo}")
         return deg
 
     def options(self, d: dict) -> Options:
@@ -479,43 +501,32 @@ class _Ctx:
                 raise self.err(f"options.{k}", f"wrong type: {type(v).__name__}")
             if isinstance(v, float) and not math.isfinite(v):
                 raise self.err(f"options.{k}", "must be finite")
-        if d.get("monotone", "local") not in ("global", "local", "off"):
-            raise self.err("options.monotone", "must be global, local or off")
-        if d.get("solver", "clarabel").lower() not in ("clarabel", "scs", "mosek"):
-            raise self.err("options.solver", "must be clarabel, scs or mosek")
-        for k in ("K_delta", "tolerance", "gram_margin"):
-            if k in d and d[k] <= 0:
-                raise self.err(f"options.{k}", "must be positive")
-        for k in ("eps_V", "eps_h"):
-            if k in d and d[k] <= 0:
-                raise self.err(f"options.{k}", "must be positive (C1 and C5 need a strict margin)")
-        for k, v in d.items():
-            if k in OPTION_BOUNDS:
-                self.bounded(v, OPTION_BOUNDS[k], f"options.{k}")
+        for k, choices in OPTION_CHOICES.items():
+            if k in d and (d[k].lower() if k in CASELESS_OPTIONS else d[k]) not in choices:
+                raise self.err(f"options.{k}", f"must be {', '.join(choices[:-1])} or {choices[-1]}")
+        for k, b in OPTION_BOUNDS.items():
+            if k in d:
+                why = " (C1 and C5 need a strict margin)" if k in ("eps_V", "eps_h") else ""
+                self.bounded(d[k], b, f"options.{k}", why)
         vals = {k: (float(v) if OPTION_TYPES[k] == (int, float) else v) for k, v in d.items()}
         if "solver" in vals:
             vals["solver"] = vals["solver"].lower()
         return Options(**vals)
 
-    def bounded(self, v: Any, bounds: tuple[float, float], path: str) -> None:
-        """``v`` within documented bounds: ``lo < v <= hi`` for a float ``lo``, ``lo <= v <= hi`` for an int."""
-        lo, hi = bounds
+    def bounded(self, v: Any, bounds: tuple[float, float], path: str, why: str = "") -> None:
+        """``v`` within documented bounds (see :func:`within`); an int lower bound also asks for an integer."""
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise self.err(path, f"must be a finite number, got {v!r}")
-        if isinstance(lo, int) and not isinstance(v, int):
+        if isinstance(bounds[0], int) and not isinstance(v, int):
             raise self.err(path, f"must be an integer, got {v!r}")
-        ok_lo = v > lo if isinstance(lo, float) else v >= lo
-        if not ok_lo or v > hi:
-            low = f"> {lo:g}" if isinstance(lo, float) else f">= {lo}"
-            raise self.err(path, f"must be {low} and <= {hi:g} (a documented limit), got {v!r}")
+        if not within(v, bounds):
+            raise self.err(path, f"must be {bounds_text(bounds)} (a documented limit){why}, got {v!r}")
 
     def simulate(self, d: Any, n: int) -> dict[str, Any]:
         if not isinstance(d, dict):
             raise self.err("simulate", "must be a mapping")
-        self.keys(d, "simulate", {"horizon", "initial_states", "samples", "alpha", "steps"})
+        self.keys(d, "simulate", SIMULATE_KEYS)
         out = dict(d)
-        if "horizon" in d and (not isinstance(d["horizon"], (int, float)) or d["horizon"] <= 0):
-            raise self.err("simulate.horizon", "must be a positive number")
         for k, b in SIMULATE_BOUNDS.items():
             if k in d:
                 self.bounded(d[k], b, f"simulate.{k}")

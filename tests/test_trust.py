@@ -232,7 +232,8 @@ def test_alias_bomb_is_refused_quickly(tmp_path: Path) -> None:
 def test_duplicate_keys_are_an_input_error(tmp_path: Path) -> None:
     yml = _yaml(tmp_path, EXAMPLE1 + "\nname: other\n")
     code, out = _cli("solve", str(yml), "--out", str(tmp_path / "out"))
-    assert code == 2 and "duplicate key 'name'" in out and "first at line 10" in out
+    first = EXAMPLE1.splitlines().index("name: example1") + 1
+    assert code == 2 and "duplicate key 'name'" in out and f"first at line {first})" in out
 
 
 @pytest.mark.parametrize("old, new, field", [

@@ -282,6 +282,7 @@ def _sim_summary(sres: Any, data: dict[str, Any]) -> dict[str, Any]:
             by.setdefault(str(r.get("controller")), []).append(v)
     out["J_ratio_by_controller"] = {k: _median(v) for k, v in by.items()}
     out["J_ratio_median"] = out["J_ratio_by_controller"].get(cert)
+    out["J_safe_over_J_filtered_LQR"] = _num(sres.get("J_safe_over_J_filtered_LQR"))  # issue 16
     bv = sres.get("bound_violations")
     out["bound_violations"] = len(bv) if isinstance(bv, list) else None
     h = None
@@ -468,7 +469,7 @@ def _line(k: int, total: int, r: dict[str, Any]) -> str:
 
 
 COLUMNS = ("problem", "n", "m", "status", "iter", "int V", "published int V", "delta", "safe set", "published set",
-           "tier", "J/J_opt", "formulate s", "solve s", "verify s", "simulate s", "wall s", "check")
+           "tier", "J/J_opt", "J_safe / J_filtered_LQR", "formulate s", "solve s", "verify s", "simulate s", "wall s", "check")
 
 
 def _cells(r: dict[str, Any]) -> list[str]:
@@ -477,6 +478,7 @@ def _cells(r: dict[str, Any]) -> list[str]:
         r["problem"], _g(r.get("n")), _g(r.get("m")), str(r.get("status")), _g(r.get("iterations")),
         _g(r.get("int_V")), _g(r.get("int_V_published")), _g(r.get("delta"), 3), _g(r.get("safe_volume"), 4),
         _g(r.get("safe_volume_published"), 4), _g(r.get("tier")), _g(r.get("J_ratio_median"), 4),
+        _g(r.get("J_safe_over_J_filtered_LQR"), 4),
         _s(t.get("formulate")), _s(t.get("solve")), _s(t.get("verify")), _s(t.get("simulate")), _s(t.get("wall")),
         r.get("check", "-"),
     ]

@@ -11,7 +11,8 @@ here solves anything.  matplotlib is imported inside the functions, so importing
 ``convergence.png``
     per iteration: int_Omega V, delta, the intervention and the safe-set size;
 ``cost.png``
-    J / J_opt per controller and initial state.
+    J / J_opt per controller and initial state (the nominal controllers raw and behind the CBF-QP filter,
+    the safe policy), titled with the median J_safe / J_filtered_LQR.
 """
 
 from __future__ import annotations
@@ -29,11 +30,23 @@ from .simulate import LABELS, ResultModel, model_from_result
 FIGURES = ("safe_set.png", "states.png", "convergence.png", "cost.png")
 STYLE = {  # controller -> (colour, line style)
     "initial": ("0.72", "-"),
-    "cbf_qp": ("tab:orange", "--"),
+    "cbf_qp": ("0.45", "--"),
     "safe": ("tab:blue", "-"),
     "optimal": ("black", (0, (1, 2))),
     "autonomous": ("tab:blue", "-"),
+    "lqr": ("tab:red", ":"),
+    "lqr_cbf": ("tab:orange", "-"),
+    "lqr_cbf0": ("goldenrod", "-."),
+    "pi": ("tab:olive", ":"),
+    "pi_cbf": ("tab:olive", "-"),
+    "pi_cbf0": ("tab:olive", "-."),
+    "nominal": ("tab:purple", ":"),
+    "nominal_cbf": ("tab:purple", "-"),
+    "nominal_cbf0": ("tab:purple", "-."),
 }
+#: the controllers drawn in states.png and cost.png (the others are in the table and the result file)
+SHOWN = ("initial", "lqr", "lqr_cbf", "lqr_cbf0", "pi", "pi_cbf", "nominal", "nominal_cbf", "safe", "optimal",
+         "autonomous")
 RC = {"font.size": 11, "axes.titlesize": 12, "axes.labelsize": 11, "legend.fontsize": 9, "figure.dpi": 110}
 
 
@@ -180,7 +193,7 @@ def plot_safe_set(data: dict[str, Any], path: Path, sim: dict[str, Any] | None =
                 cs = ax.contour(XX, YY, Vv, levels=levels, colors=["0.45"], linewidths=0.7)
                 ax.clabel(cs, fmt="%.2g", fontsize=8)
                 handles.append(Line2D([], [], color="0.45", lw=0.7, label="level sets of V (final)"))
-        for ctrl in ("cbf_qp", "safe", "autonomous"):
+        for ctrl in ("lqr_cbf", "safe", "autonomous"):
             runs = _runs(sim, ctrl)
             colour, ls = STYLE[ctrl]
             for r in runs:
@@ -315,9 +328,9 @@ def plot_states(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = N
         X0 = np.array(sim["initial_states"], dtype=float).reshape(-1, model.n)
         picks = list(range(min(which, X0.shape[0])))
         widths = {0: 1.8, 1: 1.2}
-        ctrls = [c["id"] for c in sim.get("controllers", [])]
+        ctrls = [c["id"] for c in sim.get("controllers", []) if c["id"] in SHOWN]
         for r in sim["runs"]:
-            if r["x0_index"] not in picks:
+            if r["x0_index"] not in picks or r["controller"] not in ctrls:
                 continue
             X = np.array(r["x"], dtype=float).reshape(-1, model.n)
             colour, ls = STYLE.get(r["controller"], ("tab:green", "-"))
@@ -400,11 +413,13 @@ def plot_cost(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = Non
     sim = sim if sim is not None else data.get("simulation")
     plt = _plt()
     with plt.rc_context(RC):
-        fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len((sim or {}).get("initial_states", [])) + 3), 4.8))
+        nctrl = len([c for c in (sim or {}).get("controllers", []) if c["id"] in SHOWN])
+        fig, ax = plt.subplots(figsize=(max(6.0, 0.35 * len((sim or {}).get("initial_states", [])) * max(nctrl, 4) + 3),
+                                        4.8))
         if not sim or not sim.get("runs"):
             ax.text(0.5, 0.5, "no simulation", ha="center", transform=ax.transAxes)
             return _save(fig, path)
-        ctrls = [c["id"] for c in sim["controllers"]]
+        ctrls = [c["id"] for c in sim["controllers"] if c["id"] in SHOWN]
         has_opt = "optimal" in ctrls and any(r.get("J_over_J_opt") is not None for r in sim["runs"])
         key = "J_over_J_opt" if has_opt else "J"
         feedback = [c for c in ctrls if c != "optimal"] if has_opt else ctrls
@@ -449,7 +464,9 @@ def plot_cost(data: dict[str, Any], path: Path, sim: dict[str, Any] | None = Non
         ax.set_xticks(range(K), ["(" + ", ".join(f"{v:.2g}" for v in x0) + ")" for x0 in X0],
                       rotation=30 if K > 4 else 0)
         ax.set_xlabel("initial state (" + ", ".join(model.states) + ")")
-        ax.set_title(f"{model.name}: cost of each controller relative to the optimum")
+        ratio = sim.get("J_safe_over_J_filtered_LQR")
+        ax.set_title(f"{model.name}: cost of each controller relative to the optimum"
+                     + ("" if ratio is None else f"\nJ_safe / J_filtered_LQR = {ratio:.4g} (median)"))
         ax.grid(axis="y", alpha=0.3)
         if any_unsafe:
             from matplotlib.patches import Patch

@@ -1,22 +1,30 @@
 """Closed-loop simulation of a result against baselines (returns data; draws nothing).
 
-From the same initial states, four controllers are compared (DESIGN.md section 6):
+From the same initial states these controllers are compared (DESIGN.md section 6, issue 16):
 
-``initial``
-    the initial policy u^0 (iterate 0's policy);
-``cbf_qp``
-    a CBF-QP safety filter on u^0 with iterate 0's certified barrier h^0,
-    ``min ||u - u0(x)||_R^2  s.t.  dh/dx (f + g u) + alpha h >= 0`` (closed form for one constraint);
 ``safe``
     the final certified safe policy;
+``lqr``, ``pi``, ``nominal``
+    nominal controllers (:mod:`safepi_cli.baselines`): LQR of the linearization, the policy iteration's
+    result on the problem without unsafe sets (when asked for and when it certifies), the user's
+    ``simulate.nominal``;
+``<nominal>_cbf``
+    that nominal behind the CBF-QP filter with the *final* certified barrier h and its C4 multiplier Z,
+    ``min ||u - u_nom||_R^2 s.t. dh/dx (f + g u) + Z h >= 0`` (the baseline a control engineer deploys;
+    the QP is feasible everywhere because the certified policy satisfies that constraint, by C4);
+``<nominal>_cbf0``
+    the same nominal filtered with iterate 0's barrier h^0 and Z^0;
+``initial``, ``cbf_qp``
+    the initial policy u^0, and u^0 filtered with its own h^0, Z^0 (a reference only: h^0 is certified
+    for u^0, so that filter never acts);
 ``optimal``
-    the constrained open-loop optimum from each initial state (CasADi ``Opti`` + IPOPT, multiple
-    shooting with RK4 steps, every unsafe set a path constraint at the nodes): the reference that no
-    feedback policy can beat.
+    the constrained open-loop optimum from each initial state (:mod:`safepi_cli.optimum`: collocation,
+    every unsafe set a path constraint, checked on a fine grid): the reference no feedback beats.
 
 Each feedback closed loop is built once as a CasADi function and integrated by CVODES with the running
-cost ``q + u'Ru`` as an extra state.  Finite-time blow-up (``|x|`` above a large bound: the state is
-frozen there) and integrator failures are recorded outcomes of that run, never a crash.
+cost ``q + u'Ru`` and, for a filtered law, the intervention ``||u - u_nom||_R^2`` as extra states.
+Finite-time blow-up (``|x|`` above a large bound: the state is frozen there) and integrator failures are
+recorded outcomes of that run, never a crash.
 
 Sign conventions: an unsafe set is ``{x : p_k(x) >= 0 for all k}``; its *margin* at x is
 ``-min_k p_k(x)`` (the paper's ``t_j(x)``), positive outside the set.  A run's ``unsafe_min[j]`` is the
@@ -31,25 +39,36 @@ from typing import Any
 
 import numpy as np
 
+from .baselines import Filter, Nominal, cbf_filter, lqr_nominal, unconstrained_policy, user_nominal
 from .errors import InputError, SafepiError
+from .optimum import build_optimal, solve_optimal
 from .poly import Poly
 from .result import poly_from_json, problem_data
 
-CONTROLLERS = ("initial", "cbf_qp", "safe", "optimal")
+NOMINALS = ("lqr", "pi", "nominal")
+CONTROLLERS = ("initial", "cbf_qp", *(f"{c}{s}" for c in NOMINALS for s in ("", "_cbf", "_cbf0")), "safe",
+               "optimal")
+_NOMINAL_LABEL = {"lqr": "LQR", "pi": "unconstrained PI", "nominal": "user nominal"}
 LABELS = {
     "initial": "initial policy u0",
-    "cbf_qp": "CBF-QP filter on u0",
+    "cbf_qp": "u0 + CBF-QP(h0, Z0) (never acts: h0 is certified for u0)",
     "safe": "safe policy (final)",
     "optimal": "constrained optimum",
     "autonomous": "autonomous dynamics",
+    **{c: _NOMINAL_LABEL[c] for c in NOMINALS},
+    **{f"{c}_cbf": f"{_NOMINAL_LABEL[c]} + CBF-QP(h, Z) final" for c in NOMINALS},
+    **{f"{c}_cbf0": f"{_NOMINAL_LABEL[c]} + CBF-QP(h0, Z0)" for c in NOMINALS},
 }
-SHORT = {"initial": "u0", "cbf_qp": "CBF-QP", "safe": "safe", "optimal": "optimum", "autonomous": "autonomous"}
+SHORT = {"initial": "u0", "cbf_qp": "u0+CBF0", "safe": "safe", "optimal": "optimum", "autonomous": "autonomous",
+         "lqr": "LQR", "lqr_cbf": "LQR+CBF", "lqr_cbf0": "LQR+CBF0", "pi": "PI", "pi_cbf": "PI+CBF",
+         "pi_cbf0": "PI+CBF0", "nominal": "nom", "nominal_cbf": "nom+CBF", "nominal_cbf0": "nom+CBF0"}
+HEADLINE = "lqr_cbf"  # the baseline of the column "J_safe / J_filtered_LQR"
 DEFAULT_HORIZON = 20.0
 DEFAULT_STEPS = 400
-DEFAULT_ALPHA = 1.0
+DEFAULT_ALPHA = 1.0  # class-K gain of the filter only for old result files without Z
 DEFAULT_SAMPLES = 6
-BOUND_RTOL = 1e-6
-UNSAFE_MARGIN = 1e-6  # the optimum keeps this margin from the (closed) unsafe sets at every node  # relative slack of the check J <= V(x0) (integration error)
+BOUND_RTOL = 1e-6  # relative slack of the check J <= V(x0) (integration error)
+RESIDUAL_TOL = 1e-7  # a filter residual below -RESIDUAL_TOL * (1 + |a|) at a grid point counts as QP infeasible
 
 
 class SimulationError(SafepiError):
@@ -73,8 +92,8 @@ class ResultModel:
         Unsafe set j is ``{p >= 0 for every p in unsafe[j]}``.
     domain : ndarray, shape (n, 2)
         The box Omega.
-    u0, h0, V0 : initial policy, barrier and value (iterate 0)
-    policy, h, V, delta : final safe policy, barrier, value and slack
+    u0, h0, V0, Z0 : initial policy, barrier, value and C4 multiplier (iterate 0)
+    policy, h, V, delta, Z : final safe policy, barrier, value, slack and C4 multiplier
     """
 
     name: str
@@ -99,6 +118,9 @@ class ResultModel:
     plot: dict[str, Any]
     seed: int
     iterates: list[dict[str, Any]] = field(default_factory=list)
+    Z0: Poly | None = None
+    Z: Poly | None = None
+    problem: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -159,6 +181,8 @@ def model_from_result(data: dict[str, Any]) -> ResultModel:
         return None if d is None else poly_from_json(d, names, where)
 
     settings = data.get("settings") or {}
+    fin_index = int(fin.get("index", len(iterates) - 1))
+    it_fin = next((it for it in iterates if it.get("index") == fin_index), iterates[-1])
     return ResultModel(
         name=str(P.get("name", "result")), states=names, inputs=inputs, f=f, g=g, q=q, R=R,
         unsafe=unsafe, unsafe_text=unsafe_text, domain=domain,
@@ -169,6 +193,8 @@ def model_from_result(data: dict[str, Any]) -> ResultModel:
         delta=float(fin.get("delta") or 0.0), final_index=int(fin.get("index", len(iterates) - 1)),
         simulate=dict(P.get("simulate") or {}), plot=dict(P.get("plot") or {}),
         seed=int(settings.get("seed", 0) or 0), iterates=list(iterates),
+        Z0=opt_poly(it0.get("Z"), "iterates[0].Z"), Z=opt_poly(it_fin.get("Z"), f"iterates[{fin_index}].Z"),
+        problem=P,
     )
 
 
@@ -210,11 +236,18 @@ class Run:
     entered_sets: list[int] = field(default_factory=list)
     final_distance: float | None = None
     seconds: float = 0.0
+    J_over_J_filtered_LQR: float | None = None  # noqa: N815 - the name of the summary column
+    intervention: float | None = None
+    filter_min_residual: float | None = None
+    qp_infeasible_steps: int | None = None
+    optimality: str | None = None
+    path_min_margin: float | None = None
     x: list[list[float]] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
-        for k in ("J", "J_over_J_opt", "V_x0", "h_min", "h0_min", "final_distance"):
+        for k in ("J", "J_over_J_opt", "V_x0", "h_min", "h0_min", "final_distance", "J_over_J_filtered_LQR",
+                  "intervention", "filter_min_residual", "path_min_margin"):
             d[k] = _clean(d[k])
         d["unsafe_min"] = [_clean(v) for v in self.unsafe_min]
         d["x"] = [[_clean(v) for v in row] for row in self.x]
@@ -344,75 +377,109 @@ def _open_loop(model: ResultModel, x: Any, u: Any) -> tuple[Any, Any]:
     return rhs, cost
 
 
-def cbf_qp_expression(model: ResultModel, x: Any, u0: Any, h: Poly, alpha: float) -> Any:
-    """The CBF-QP filtered input as one CasADi expression.
+@dataclass
+class Law:
+    """One feedback law compared: its input, and for a filtered law the nominal input and the filter."""
 
-    ``u = u0 + max(0, -(Lf h + Lg h u0 + alpha h)) R^-1 Lg h' / (Lg h R^-1 Lg h')`` (u0 where Lg h = 0).
-    """
-    import casadi as ca
-
-    hx = h.to_casadi(x)
-    grad = ca.gradient(hx, x)
-    Gm = _g_matrix(model, x)
-    rhs0 = _casadi_vec(model.f, x)
-    Lf = ca.dot(grad, rhs0)
-    Lg = ca.mtimes(grad.T, Gm)  # 1 x m
-    Rinv = ca.DM(np.linalg.inv(model.R))
-    RLg = ca.mtimes(Rinv, Lg.T)  # m x 1
-    den = ca.mtimes(Lg, RLg)
-    psi = Lf + ca.mtimes(Lg, u0) + alpha * hx
-    lam = ca.fmax(0, -psi)
-    tiny = 1e-12
-    gain = ca.if_else(den > tiny, lam / ca.fmax(den, tiny), 0)
-    return u0 + gain * RLg
+    id: str
+    u: Any
+    u_nom: Any = None
+    filt: Filter | None = None
 
 
-def controller_expressions(model: ResultModel, x: Any, alpha: float) -> dict[str, Any]:
-    """The feedback laws compared, as CasADi expressions in ``x`` (empty dict entries are skipped)."""
+def nominal_controllers(model: ResultModel, unconstrained: bool = False) -> tuple[list[Nominal], list[str]]:
+    """The nominal controllers of a result (LQR, unconstrained PI when asked for, the user's) and notes."""
+    notes: list[str] = []
+    out: list[Nominal] = []
+    if model.m == 0:
+        return out, notes
+    lqr, why = lqr_nominal(model.f, model.g, model.q, model.R)
+    if lqr is not None:
+        out.append(lqr)
+        notes.append(f"LQR nominal: {lqr.note}")
+    else:
+        notes.append(f"LQR nominal skipped: {why}")
+    if unconstrained:
+        pi, why = unconstrained_policy(model.problem)
+        if pi is not None:
+            out.append(pi)
+            notes.append(f"PI nominal: {pi.note}")
+        else:
+            notes.append(f"PI nominal skipped: {why}")
+    user = user_nominal(model.simulate.get("nominal"), model.states, model.inputs)
+    if user is not None:
+        out.append(user)
+        notes.append(f"user nominal: {user.note}")
+    return out, notes
+
+
+def controller_expressions(model: ResultModel, x: Any, alpha: float, nominals: list[Nominal] | None = None
+                           ) -> dict[str, Law]:
+    """The feedback laws compared, as CasADi expressions in ``x``."""
     import casadi as ca
 
     if model.m == 0:
-        return {"autonomous": ca.SX(0, 1)}
-    out: dict[str, Any] = {}
+        return {"autonomous": Law("autonomous", ca.SX(0, 1))}
+    fx, G = _casadi_vec(model.f, x), _g_matrix(model, x)
+    out: dict[str, Law] = {}
+
+    def filtered(name: str, un: Any, h: Poly | None, Z: Poly | None) -> None:
+        if h is not None:
+            flt = cbf_filter(x, fx, G, model.R, un, h, Z, alpha)
+            out[name] = Law(name, flt.u, un, flt)
+
     if model.u0 is not None:
         u0 = _casadi_vec(model.u0, x)
-        out["initial"] = u0
-        if model.h0 is not None:
-            out["cbf_qp"] = cbf_qp_expression(model, x, u0, model.h0, alpha)
+        out["initial"] = Law("initial", u0)
+        filtered("cbf_qp", u0, model.h0, model.Z0)
+    for nom in nominals or []:
+        un = _casadi_vec(nom.policy, x)
+        out[nom.id] = Law(nom.id, un)
+        filtered(f"{nom.id}_cbf", un, model.h, model.Z)
+        filtered(f"{nom.id}_cbf0", un, model.h0, model.Z0)
     if model.policy is not None:
-        out["safe"] = _casadi_vec(model.policy, x)
+        out["safe"] = Law("safe", _casadi_vec(model.policy, x))
     return out
 
 
 @dataclass
 class _Loop:
-    """One closed loop, built once: integrator over the whole grid and a one-step fallback."""
+    """One closed loop, built once: integrator over the whole grid, a one-step fallback, the law's outputs."""
 
     name: str
     full: Any
     step: Any
-    ufun: Any
+    ufun: Any  # x -> (u, filter residual, QP feasible, |a| scale)
 
 
-def _build_loop(model: ResultModel, name: str, x: Any, u: Any, grid: np.ndarray, bound: float) -> _Loop:
+def _build_loop(model: ResultModel, law: Law, x: Any, grid: np.ndarray, bound: float) -> _Loop:
     import casadi as ca
 
-    rhs, cost = _open_loop(model, x, u)
-    c = ca.SX.sym("c")
+    rhs, cost = _open_loop(model, x, law.u)
+    if law.u_nom is not None:
+        du = law.u - law.u_nom
+        interv = ca.mtimes([du.T, ca.DM(model.R), du])
+    else:
+        interv = ca.SX(0)
+    c = ca.SX.sym("c", 2)
     # freeze the state at |x| = bound: a finite-time blow-up becomes a recorded outcome, not a crash
     running = ca.sumsqr(x) <= bound**2
-    ode = ca.if_else(running, ca.vertcat(rhs, cost), ca.SX.zeros(model.n + 1, 1))
+    ode = ca.if_else(running, ca.vertcat(rhs, cost, interv), ca.SX.zeros(model.n + 2, 1))
     dae = {"x": ca.vertcat(x, c), "ode": ode}
     opts = {"reltol": 1e-10, "abstol": 1e-10, "max_num_steps": 20000, "disable_internal_warnings": True}
-    full = ca.integrator(f"loop_{name}", "cvodes", dae, 0.0, grid[1:], opts)
-    step = ca.integrator(f"step_{name}", "cvodes", dae, 0.0, [grid[1] - grid[0]], opts)
-    ufun = ca.Function(f"u_{name}", [x], [u])
-    return _Loop(name, full, step, ufun)
+    full = ca.integrator(f"loop_{law.id}", "cvodes", dae, 0.0, grid[1:], opts)
+    step = ca.integrator(f"step_{law.id}", "cvodes", dae, 0.0, [grid[1] - grid[0]], opts)
+    if law.filt is not None:
+        outs = [law.u, law.filt.residual, law.filt.feasible]
+    else:
+        outs = [law.u, ca.SX(0), ca.SX(1)]
+    ufun = ca.Function(f"u_{law.id}", [x], outs)
+    return _Loop(law.id, full, step, ufun)
 
 
 def _integrate(loop: _Loop, x0: np.ndarray, nsteps: int) -> tuple[np.ndarray, np.ndarray, str, str]:
-    """Integrate from x0: (states (K, n), accumulated cost (K,), outcome, message)."""
-    z0 = np.concatenate([x0, [0.0]])
+    """Integrate from x0: (states (K, n), accumulated (cost, intervention) (K, 2), outcome, message)."""
+    z0 = np.concatenate([x0, [0.0, 0.0]])
     try:
         Z = np.array(loop.full(x0=z0)["xf"]).T
         Z = np.vstack([z0, Z])
@@ -428,7 +495,7 @@ def _integrate(loop: _Loop, x0: np.ndarray, nsteps: int) -> tuple[np.ndarray, np
                 msg = f"CVODES failed at step {k + 1} of {nsteps}"
                 break
         Z = np.array(rows)
-    return Z[:, :-1], Z[:, -1], outcome, msg
+    return Z[:, :-2], Z[:, -2:], outcome, msg
 
 
 # --------------------------------------------------------------------------- metrics
@@ -458,87 +525,40 @@ def _fill_metrics(run: Run, model: ResultModel, X: np.ndarray, cost: np.ndarray 
     run.final_distance = float(np.linalg.norm(X[-1]))
 
 
-# --------------------------------------------------------------------------- the optimum
-@dataclass
-class _OptimalProblem:
-    """The multiple-shooting NLP, built once and re-solved per initial state."""
-
-    opti: Any
-    X: Any
-    U: Any
-    x0: Any
-    J: Any
-    N: int
-
-
-def _build_optimal(model: ResultModel, settings: SimSettings, substeps: int = 2) -> _OptimalProblem:
-    """Multiple shooting over the horizon, RK4 steps, first-order-hold inputs, unsafe sets as constraints."""
-    import casadi as ca
-
-    n, m, N = model.n, model.m, settings.steps
-    dt = settings.horizon / N
-    xs, us = ca.SX.sym("x", n), ca.SX.sym("u", m)
-    rhs, cost = _open_loop(model, xs, us)
-    dyn = ca.Function("dyn", [xs, us], [ca.vertcat(rhs, cost)])
-    # one interval: RK4 substeps on (x, cost) with u linear between the nodes (first-order hold)
-    xa, ua, ub = ca.SX.sym("xa", n), ca.SX.sym("ua", m), ca.SX.sym("ub", m)
-    z = ca.vertcat(xa, 0)
-    hs = dt / substeps
-    for s in range(substeps):
-        def u_at(frac: float, s: int = s) -> Any:
-            w = (s + frac) / substeps
-            return (1 - w) * ua + w * ub
-
-        k1 = dyn(z[:n], u_at(0.0))
-        k2 = dyn(z[:n] + hs / 2 * k1[:n], u_at(0.5))
-        k3 = dyn(z[:n] + hs / 2 * k2[:n], u_at(0.5))
-        k4 = dyn(z[:n] + hs * k3[:n], u_at(1.0))
-        z = z + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    F = ca.Function("interval", [xa, ua, ub], [z[:n], z[n]]).map(N)
-    opti = ca.Opti()
-    X = opti.variable(n, N + 1)
-    U = opti.variable(m, N + 1)
-    x0 = opti.parameter(n)
-    Xn, C = F(X[:, :N], U[:, :N], U[:, 1:])
-    opti.subject_to(X[:, 0] == x0)
-    opti.subject_to(X[:, 1:] == Xn)
-    for S in model.unsafe:
-        # outside the set {p_k >= 0 for all k}: at least one p_k < 0 at every node after the first
-        pk = ca.vertcat(*[p.to_casadi(xs) for p in S])
-        viol = ca.mmin(pk) if len(S) > 1 else pk
-        g = ca.Function("unsafe", [xs], [viol]).map(N)
-        opti.subject_to(g(X[:, 1:]) <= -UNSAFE_MARGIN)
-    J = ca.sum2(C)
-    opti.minimize(J)
-    opti.solver("ipopt", {"print_time": False, "error_on_fail": False, "show_eval_warnings": False},
-                {"print_level": 0, "sb": "yes", "max_iter": 500, "tol": 1e-10, "acceptable_tol": 1e-8})
-    return _OptimalProblem(opti, X, U, x0, J, N)
-
-
-def _solve_optimal(op: _OptimalProblem, x0: np.ndarray, warm: list[tuple[np.ndarray, np.ndarray]]
-                   ) -> tuple[float | None, np.ndarray | None, str, str]:
-    """Solve from x0 warm-started from each (X, U) guess in turn; keep the best successful solution."""
-    best: tuple[float | None, np.ndarray | None, str, str] = (None, None, "solver_failed", "IPOPT did not converge")
-    for Xw, Uw in warm:
-        op.opti.set_value(op.x0, x0)
-        op.opti.set_initial(op.X, Xw.T)
-        op.opti.set_initial(op.U, Uw.T)
-        try:
-            sol = op.opti.solve()
-        except RuntimeError as exc:  # defensive: error_on_fail is off
-            best = best if best[0] is not None else (None, None, "solver_failed", str(exc).splitlines()[-1])
-            continue
-        stats = op.opti.stats()
-        status = str(stats.get("return_status", ""))
-        if not stats.get("success", False) and status not in ("Solved_To_Acceptable_Level",):
-            if best[0] is None:
-                best = (None, None, "solver_failed", f"IPOPT: {status}")
-            continue
-        J = float(sol.value(op.J))
-        if best[0] is None or J < best[0]:
-            Xs = np.array(sol.value(op.X)).reshape(-1, op.N + 1).T
-            best = (J, Xs, "ok", f"IPOPT: {status}")
-    return best
+# --------------------------------------------------------------------------- runs
+def _feedback_runs(model: ResultModel, st: SimSettings, X0: np.ndarray, grid: np.ndarray, laws: dict[str, Law],
+                   x: Any) -> tuple[list[Run], dict[tuple[str, int], tuple[np.ndarray, np.ndarray]]]:
+    """Every feedback law from every initial state; the (X, U) of each successful run (warm starts)."""
+    runs: list[Run] = []
+    traj: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+    for name, law in laws.items():
+        loop = _build_loop(model, law, x, grid, st.bound)
+        for i, x0 in enumerate(X0):
+            t = time.perf_counter()
+            Xt, acc, outcome, msg = _integrate(loop, x0, st.steps)
+            run = Run(name, i, x0.tolist(), outcome, msg)
+            norms = np.linalg.norm(Xt, axis=1)
+            blown = np.nonzero(~np.isfinite(norms) | (norms >= st.bound * (1 - 1e-9)))[0]
+            if blown.size:
+                k = int(blown[0])
+                run.outcome = "diverged"
+                run.message = f"|x| reached {st.bound:g} at t = {grid[min(k, len(grid) - 1)]:.3g} (finite-time blow-up)"
+                Xt, acc = Xt[: k + 1], acc[: k + 1]
+            _fill_metrics(run, model, Xt, acc[:, 0])
+            good = np.all(np.isfinite(Xt), axis=1)
+            if good.any():
+                Xg = Xt[good]
+                U, res, feas = (np.array(v) for v in loop.ufun.map(Xg.shape[0])(Xg.T))
+                U = U.T.reshape(Xg.shape[0], -1)
+                if law.filt is not None:
+                    run.intervention = _clean(acc[good][-1, 1]) if run.outcome == "ok" else None
+                    run.filter_min_residual = float(res.min())
+                    run.qp_infeasible_steps = int(np.sum(feas.reshape(-1) < 0.5))
+                if run.outcome == "ok":
+                    traj[(name, i)] = (Xg, U)
+            run.seconds = time.perf_counter() - t
+            runs.append(run)
+    return runs, traj
 
 
 def _pad(X: np.ndarray, K: int) -> np.ndarray:
@@ -547,90 +567,56 @@ def _pad(X: np.ndarray, K: int) -> np.ndarray:
     return np.vstack([X, np.repeat(X[-1:], K - X.shape[0], axis=0)])
 
 
-# --------------------------------------------------------------------------- public API
-def simulate_result(data: dict[str, Any], optimum: bool = True) -> dict[str, Any]:
-    """Simulate the controllers of a result from its initial states.
+WARM_ORDER = ("safe", "lqr_cbf", "pi_cbf", "nominal_cbf", "cbf_qp", "initial")
 
-    Parameters
-    ----------
-    data : dict
-        A parsed ``result.json``.
-    optimum : bool
-        Also compute the constrained optimum (IPOPT) from every initial state.
 
-    Returns
-    -------
-    dict
-        JSON-ready: ``settings``, ``controllers``, ``initial_states``, ``t`` (shared time grid),
-        ``runs`` (one per controller and initial state, see :class:`Run`), ``bound_violations``
-        (runs of the certified policy with delta = 0 from a point of the safe set where J > V(x0):
-        a bug when not empty), ``ok`` and ``seconds``.
-    """
-    import casadi as ca
+def _optimal_runs(model: ResultModel, st: SimSettings, X0: np.ndarray, runs: list[Run],
+                  traj: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]]) -> list[Run]:
+    """The constrained optimum from every initial state, warm-started from the feedback trajectories."""
+    op = build_optimal(model.f, model.g, model.q, model.R, model.unsafe, st.horizon, st.steps)
+    out = []
+    for i, x0 in enumerate(X0):
+        t = time.perf_counter()
+        run = Run("optimal", i, x0.tolist(), "ok")
+        if _unsafe_margins(model, x0[None, :]).size and _unsafe_margins(model, x0[None, :]).min() < 0:
+            run.outcome, run.message = "infeasible", "the initial state lies in an unsafe set"
+            out.append(run)
+            continue
+        warm = [traj[(c, i)] for c in WARM_ORDER if (c, i) in traj]
+        warm = [(_pad(Xw, st.steps + 1), _pad(Uw, st.steps + 1)) for Xw, Uw in warm]
+        if not warm:
+            warm = [(np.repeat(x0[None, :], st.steps + 1, axis=0), np.zeros((st.steps + 1, model.m)))]
+        # first the safe policy's trajectory; the others only when that optimum is not below every feedback J
+        rec = solve_optimal(op, x0, warm[:1])
+        feedback_J = [r.J for r in runs if r.x0_index == i and r.J is not None and not r.entered_unsafe]
+        if len(warm) > 1 and (rec.J is None or (feedback_J and rec.J > min(feedback_J))):
+            rec2 = solve_optimal(op, x0, warm[1:])
+            if rec2.J is not None and (rec.J is None or rec2.J < rec.J) and rec2.path_feasible is not False:
+                rec = rec2
+            rec.starts = len(warm)
+            rec.message = rec.message.replace("best of 1 start(s)", f"best of {len(warm)} start(s)")
+        run.outcome, run.message, run.optimality, run.path_min_margin = (rec.status, "; ".join([rec.message, *rec.notes]),
+                                                                         rec.optimality, rec.path_min_margin)
+        if rec.X is not None:
+            _fill_metrics(run, model, rec.X, None)
+            run.J = rec.J
+            if rec.path_feasible is False:
+                run.entered_unsafe = True
+        run.seconds = time.perf_counter() - t
+        out.append(run)
+    return out
 
-    t_start = time.perf_counter()
-    model = model_from_result(data)
-    st = settings_of(model)
-    X0 = initial_states(model, st)
-    grid = np.linspace(0.0, st.horizon, st.steps + 1)
-    x = ca.SX.sym("x", model.n)
-    laws = controller_expressions(model, x, st.alpha)
-    certified = "autonomous" if model.m == 0 else "safe"
-    runs: list[Run] = []
-    traj: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
-    for name, u in laws.items():
-        loop = _build_loop(model, name, x, u, grid, st.bound)
-        for i, x0 in enumerate(X0):
-            t = time.perf_counter()
-            Xt, cost, outcome, msg = _integrate(loop, x0, st.steps)
-            run = Run(name, i, x0.tolist(), outcome, msg)
-            norms = np.linalg.norm(Xt, axis=1)
-            blown = np.nonzero(~np.isfinite(norms) | (norms >= st.bound * (1 - 1e-9)))[0]
-            if blown.size:
-                k = int(blown[0])
-                run.outcome = "diverged"
-                run.message = f"|x| reached {st.bound:g} at t = {grid[min(k, len(grid) - 1)]:.3g} (finite-time blow-up)"
-                Xt, cost = Xt[: k + 1], cost[: k + 1]
-            _fill_metrics(run, model, Xt, cost)
-            if run.outcome == "ok":
-                U = np.array(loop.ufun.map(Xt.shape[0])(Xt.T)).T.reshape(Xt.shape[0], -1)
-                traj[(name, i)] = (Xt, U)
-            run.seconds = time.perf_counter() - t
-            runs.append(run)
-    if optimum and model.m > 0:
-        op = _build_optimal(model, st)
-        for i, x0 in enumerate(X0):
-            t = time.perf_counter()
-            run = Run("optimal", i, x0.tolist(), "ok")
-            if _unsafe_margins(model, x0[None, :]).size and _unsafe_margins(model, x0[None, :]).min() < 0:
-                run.outcome, run.message = "infeasible", "the initial state lies in an unsafe set"
-                runs.append(run)
-                continue
-            order = ["safe", "cbf_qp", "initial"]
-            warm = [traj[(c, i)] for c in order if (c, i) in traj]
-            warm = [(_pad(Xw, st.steps + 1), _pad(Uw, st.steps + 1)) for Xw, Uw in warm]
-            if not warm:
-                warm = [(np.repeat(x0[None, :], st.steps + 1, axis=0), np.zeros((st.steps + 1, model.m)))]
-            # first the safe policy's trajectory; the others only when the first optimum is not below them
-            Jopt, Xs, outcome, msg = _solve_optimal(op, x0, warm[:1])
-            feedback_J = [r.J for r in runs if r.x0_index == i and r.J is not None and not r.entered_unsafe]
-            if len(warm) > 1 and (Jopt is None or (feedback_J and Jopt > min(feedback_J))):
-                J2, X2, o2, m2 = _solve_optimal(op, x0, warm[1:])
-                if J2 is not None and (Jopt is None or J2 < Jopt):
-                    Jopt, Xs, outcome, msg = J2, X2, o2, m2
-            run.outcome, run.message, run.J = outcome, msg, Jopt
-            if Xs is not None:
-                J_keep = run.J
-                _fill_metrics(run, model, Xs, None)
-                run.J = J_keep
-            run.seconds = time.perf_counter() - t
-            runs.append(run)
-    # ratios and the certified bound
+
+def _ratios_and_bounds(model: ResultModel, runs: list[Run], certified: str) -> list[dict[str, Any]]:
+    """J / J_opt, J / J_filtered_LQR and the certified bound of every run; the bound violations."""
     jopt = {r.x0_index: r.J for r in runs if r.controller == "optimal" and r.J is not None}
+    jlqr = {r.x0_index: r.J for r in runs if r.controller == HEADLINE and r.J is not None}
     violations = []
     for r in runs:
         if r.J is not None and r.x0_index in jopt and jopt[r.x0_index] > 0:
             r.J_over_J_opt = r.J / jopt[r.x0_index]
+        if r.J is not None and jlqr.get(r.x0_index):
+            r.J_over_J_filtered_LQR = r.J / jlqr[r.x0_index]
         if r.controller == certified and model.V is not None:
             x0 = np.array(r.x0)
             r.V_x0 = float(model.V.evaluate(x0))
@@ -645,6 +631,88 @@ def simulate_result(data: dict[str, Any], optimum: bool = True) -> dict[str, Any
                 if not r.bound_holds:
                     violations.append({"x0_index": r.x0_index, "x0": r.x0, "J": _clean(r.J), "V_x0": r.V_x0,
                                        "outcome": r.outcome})
+    return violations
+
+
+def _median(vals: list[float]) -> float | None:
+    v = [float(a) for a in vals if a is not None and np.isfinite(a)]
+    return float(np.median(v)) if v else None
+
+
+def baseline_summary(runs: list[Run], model: ResultModel) -> dict[str, dict[str, Any]]:
+    """Per filtered nominal: the safe policy's cost ratio to it and its worst case over the initial states.
+
+    ``J_safe_over_J_median`` / ``_max`` compare the safe policy with the filter run by run (runs where either
+    has no J are left out); ``worst_J_over_J_opt``, ``max_intervention``, ``min_h`` (of the filter's barrier),
+    ``unsafe_entries``, ``qp_infeasible_steps`` and ``not_ok`` (runs that diverged or failed) are its worst case.
+    """
+    safe = {r.x0_index: r for r in runs if r.controller == "safe"}
+    out: dict[str, dict[str, Any]] = {}
+    for c in dict.fromkeys(r.controller for r in runs):
+        if not (c.endswith("_cbf") or c.endswith("_cbf0") or c == "cbf_qp"):
+            continue
+        rs = [r for r in runs if r.controller == c]
+        ratios = [safe[r.x0_index].J / r.J for r in rs
+                  if r.x0_index in safe and safe[r.x0_index].J is not None and r.J]
+        key = "h0_min" if c.endswith("0") or c == "cbf_qp" else "h_min"
+        hs = [getattr(r, key) for r in rs if getattr(r, key) is not None]
+        out[c] = {
+            "label": LABELS.get(c, c),
+            "barrier": "h0, Z0 (iterate 0)" if key == "h0_min" else f"h, Z (final, iterate {model.final_index})",
+            "J_safe_over_J_median": _median(ratios),
+            "J_safe_over_J_max": max(ratios) if ratios else None,
+            "worst_J_over_J_opt": max((r.J_over_J_opt for r in rs if r.J_over_J_opt is not None), default=None),
+            "max_intervention": max((r.intervention for r in rs if r.intervention is not None), default=None),
+            "min_h": min(hs) if hs else None,
+            "unsafe_entries": sum(1 for r in rs if r.entered_unsafe),
+            "qp_infeasible_steps": sum(r.qp_infeasible_steps or 0 for r in rs),
+            "not_ok": sum(1 for r in rs if r.outcome != "ok"),
+        }
+    return out
+
+
+# --------------------------------------------------------------------------- public API
+def simulate_result(data: dict[str, Any], optimum: bool = True, unconstrained: bool = False) -> dict[str, Any]:
+    """Simulate the controllers of a result from its initial states.
+
+    Parameters
+    ----------
+    data : dict
+        A parsed ``result.json``.
+    optimum : bool
+        Also compute the constrained optimum (IPOPT) from every initial state.
+    unconstrained : bool
+        Also run policy iteration on the problem without unsafe sets (a full ``solve``, re-reading the
+        problem file) and compare with that policy, filtered.  Off by default: it costs a second solve.
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``settings``, ``controllers``, ``initial_states``, ``t`` (shared time grid),
+        ``runs`` (one per controller and initial state, see :class:`Run`), ``baselines`` (see
+        :func:`baseline_summary`), ``J_safe_over_J_filtered_LQR`` (median over the initial states of
+        J_safe / J of LQR behind the final CBF-QP filter; None without that baseline), ``notes``,
+        ``bound_violations`` (runs of the certified policy with delta = 0 from a point of the safe set where
+        J > V(x0): a bug when not empty), ``ok`` and ``seconds``.
+    """
+    import casadi as ca
+
+    t_start = time.perf_counter()
+    model = model_from_result(data)
+    st = settings_of(model)
+    X0 = initial_states(model, st)
+    grid = np.linspace(0.0, st.horizon, st.steps + 1)
+    x = ca.SX.sym("x", model.n)
+    nominals, notes = nominal_controllers(model, unconstrained)
+    if model.m and (model.Z is None or model.Z0 is None):
+        notes.append(f"no C4 multiplier Z stored: the filters use the class-K term alpha h, alpha = {st.alpha:g}")
+    laws = controller_expressions(model, x, st.alpha, nominals)
+    certified = "autonomous" if model.m == 0 else "safe"
+    runs, traj = _feedback_runs(model, st, X0, grid, laws, x)
+    if optimum and model.m > 0:
+        runs += _optimal_runs(model, st, X0, runs, traj)
+    violations = _ratios_and_bounds(model, runs, certified)
+    ratios = [r.J_over_J_filtered_LQR for r in runs if r.controller == certified]
     return {
         "settings": asdict(st),
         "certified_controller": certified,
@@ -653,6 +721,9 @@ def simulate_result(data: dict[str, Any], optimum: bool = True) -> dict[str, Any
         "initial_states": X0.tolist(),
         "t": grid.tolist(),
         "runs": [r.to_json() for r in runs],
+        "baselines": baseline_summary(runs, model),
+        "J_safe_over_J_filtered_LQR": _median(ratios),
+        "notes": notes,
         "bound_violations": violations,
         "ok": not violations,
         "seconds": time.perf_counter() - t_start,
@@ -668,10 +739,15 @@ def format_table(sim: dict[str, Any]) -> Any:
         return "-" if v is None else f"{v:.{digits}g}"
 
     s = sim.get("settings", {})
-    t = Table(title=f"closed loop over the horizon T = {s.get('horizon', '?')}: cost J, bound V(x0) (safe policy)",
-              caption="u0 initial policy, CBF-QP filter on u0 with h0, safe final policy, optimum IPOPT (J*)",
+    ratio = sim.get("J_safe_over_J_filtered_LQR")
+    head = "" if ratio is None else f"; J_safe / J_filtered_LQR = {num(ratio)} (median)"
+    t = Table(title=f"closed loop over the horizon T = {s.get('horizon', '?')}: cost J, bound V(x0) (safe policy)"
+                    + head,
+              caption="u0 initial policy; +CBF: behind the CBF-QP filter with the final (h, Z), +CBF0: with (h0, Z0); "
+                      "LQR of the linearization, PI without unsafe sets, nom the user's; optimum IPOPT (J*); "
+                      "J/fLQR = J / J of LQR+CBF; interv. = int ||u - u_nom||_R^2 dt",
               box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
-    for col in ("x0", "ctrl", "outcome", "J", "J/J*", "V(x0)", "min h", "unsafe", "|x(T)|"):
+    for col in ("x0", "ctrl", "outcome", "J", "J/J*", "J/fLQR", "V(x0)", "min h", "unsafe", "interv.", "|x(T)|"):
         t.add_column(col, justify="left" if col in ("ctrl", "outcome") else "right", no_wrap=True)
     for r in sim.get("runs", []):
         x0 = "(" + ",".join(f"{v:.3g}" for v in r["x0"]) + ")"
@@ -684,8 +760,11 @@ def format_table(sim: dict[str, Any]) -> Any:
         if entered != "out":
             entered = f"[red]IN {entered}[/red]"
         outcome = r["outcome"] if r["outcome"] == "ok" else f"[yellow]{r['outcome']}[/yellow]"
+        if r.get("qp_infeasible_steps"):
+            outcome += f" [red]QP infeasible x{r['qp_infeasible_steps']}[/red]"
         t.add_row(x0, SHORT.get(r["controller"], r["controller"]), outcome, num(r.get("J")),
-                  num(r.get("J_over_J_opt")), V, num(r.get("h_min"), 3), entered, num(r.get("final_distance"), 2))
+                  num(r.get("J_over_J_opt")), num(r.get("J_over_J_filtered_LQR")), V, num(r.get("h_min"), 3),
+                  entered, num(r.get("intervention"), 3), num(r.get("final_distance"), 2))
     return t
 
 

@@ -235,7 +235,7 @@ def parse_problem(
         raise P.err("options", "must be a mapping")
     opts_raw.update(overrides or {})
     options = P.options(opts_raw)
-    simulate = P.simulate(data.get("simulate", {}) or {}, n)
+    simulate = P.simulate(data.get("simulate", {}) or {}, n, tuple(states), tuple(inputs))
     plot = data.get("plot", {}) or {}
     if not isinstance(plot, dict):
         raise P.err("plot", "must be a mapping {axes: [xi, xj], fix: {...}}")
@@ -396,11 +396,18 @@ class _Ctx:
             vals["solver"] = vals["solver"].lower()
         return Options(**vals)
 
-    def simulate(self, d: Any, n: int) -> dict[str, Any]:
+    def simulate(self, d: Any, n: int, states: tuple[str, ...] = (), inputs: tuple[str, ...] = ()) -> dict[str, Any]:
         if not isinstance(d, dict):
             raise self.err("simulate", "must be a mapping")
-        self.keys(d, "simulate", {"horizon", "initial_states", "samples", "alpha", "steps"})
+        self.keys(d, "simulate", {"horizon", "initial_states", "samples", "alpha", "steps", "nominal"})
         out = dict(d)
+        if "nominal" in d:  # a nominal controller {input: EXPR} compared behind the CBF-QP filter
+            nom = d["nominal"]
+            if not isinstance(nom, dict) or set(map(str, nom)) != set(inputs):
+                raise self.err("simulate.nominal", f"must map each input {list(inputs)} to an expression")
+            out["nominal"] = {str(u): str(nom[u]) for u in inputs}
+            for u in inputs:
+                self.poly(out["nominal"][u], states, f"simulate.nominal.{u}")
         if "horizon" in d and (not isinstance(d["horizon"], (int, float)) or d["horizon"] <= 0):
             raise self.err("simulate.horizon", "must be a positive number")
         if "initial_states" in d:

@@ -1,0 +1,146 @@
+"""The baselines users deploy instead of safepi: a nominal controller behind a CBF-QP safety filter.
+
+Nominal controllers (each a polynomial feedback law):
+
+``lqr``
+    LQR of the linearization at the origin: ``A = df/dx(0)``, ``B = g(0)``, ``Q = Hessian(q)(0) / 2``, R
+    (always available when (A, B) is stabilizable and Q > 0);
+``pi``
+    the policy iteration's own result on the same problem *without unsafe sets* (solved on demand by
+    :func:`unconstrained_policy`, when it certifies);
+``nominal``
+    a user-given ``simulate.nominal: {u1: EXPR, ...}``.
+
+The filter, with a certified barrier h and its C4 multiplier Z::
+
+    min ||u - u_nom(x)||_R^2   s.t.   dh/dx (f + g u) + Z h >= 0.
+
+The constraint is exactly C4's, so the certified policy is a feasible point wherever C4's SOS identity
+holds (everywhere): the QP is feasible on the whole state space, and a run that finds it infeasible is a
+bug.  One affine constraint ``a + b u >= 0`` has the closed-form minimizer
+``u = u_nom + max(0, -(a + b u_nom)) R^-1 b' / (b R^-1 b')``.  (Input bounds would make it a small QP; the
+problem format has none yet.)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError, SafepiError
+from .poly import Poly
+
+TINY = 1e-12  # |Lg h|_R^2 below this: the input has no authority on h at x
+
+
+@dataclass
+class Nominal:
+    """A nominal feedback law (polynomials in the states) and where it came from."""
+
+    id: str
+    label: str
+    policy: list[Poly]
+    note: str = ""
+
+
+def lqr_nominal(f: list[Poly], g: list[list[Poly]], q: Poly, R: np.ndarray) -> tuple[Nominal | None, str]:
+    """LQR of the linearization at the origin; (None, reason) when it does not exist."""
+    import scipy.linalg
+
+    names = f[0].names if f else q.names
+    n, m = len(f), R.shape[0]
+    zero = np.zeros((1, n))
+    A = np.array([[float(fi.diff(j).evaluate(zero)[0]) for j in range(n)] for fi in f])
+    B = np.array([[float(g[i][j].evaluate(zero)[0]) if g[i][j].nterms else 0.0 for j in range(m)] for i in range(n)])
+    Q = np.array([[float(q.diff(i).diff(j).evaluate(zero)[0]) / 2 for j in range(n)] for i in range(n)])
+    Q = (Q + Q.T) / 2
+    if np.linalg.eigvalsh(Q).min() <= 0:
+        return None, "the quadratic part of q is not positive definite: no LQR of the linearization"
+    try:
+        P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        return None, f"no stabilizing LQR of the linearization ({exc})"
+    K = np.linalg.solve(R, B.T @ P)
+    if np.linalg.eigvals(A - B @ K).real.max() >= 0:
+        return None, "the linearization is not stabilizable: no LQR"
+    eye = np.eye(n, dtype=np.int64)
+    pol = [Poly(names, eye, -K[i]) for i in range(m)]
+    gains = "; ".join(", ".join(f"{v:.4g}" for v in row) for row in K)
+    return Nominal("lqr", "LQR of the linearization", pol, f"u = -K x, K = [{gains}]"), ""
+
+
+def user_nominal(text: Any, states: tuple[str, ...], inputs: tuple[str, ...]) -> Nominal | None:
+    """The user's ``simulate.nominal`` mapping (input -> expression) as polynomials (None when absent)."""
+    from .expr import parse_poly
+
+    if not text:
+        return None
+    if not isinstance(text, dict) or set(text) != set(inputs):
+        raise InputError(f"problem.simulate.nominal: must map each input {list(inputs)} to an expression")
+    pol = [parse_poly(text[u], states, f"problem.simulate.nominal.{u}") for u in inputs]
+    return Nominal("nominal", "user's nominal controller", pol, ", ".join(f"{u} = {text[u]}" for u in inputs))
+
+
+def unconstrained_policy(problem_section: dict[str, Any]) -> tuple[Nominal | None, str]:
+    """Policy iteration on the same problem without unsafe sets (solved into a temporary directory).
+
+    The problem is re-read from its file (``problem.file``, checked against ``problem.sha256``); returns
+    (None, reason) when that file is gone or changed, or when the unconstrained run certifies no policy.
+    """
+    from .pipeline import solve
+    from .spec import load_problem
+
+    path = Path(str(problem_section.get("file") or ""))
+    if not path.is_file():
+        return None, f"problem file {str(path)!r} not found: the unconstrained policy iteration was not run"
+    try:
+        prob = load_problem(path)
+    except SafepiError as exc:
+        return None, f"problem file {path} unreadable ({exc})"
+    if problem_section.get("sha256") and prob.sha256 and prob.sha256 != problem_section["sha256"]:
+        return None, f"problem file {path} changed since the result was written: unconstrained run skipped"
+    if not prob.unsafe:
+        return None, "the problem has no unsafe sets: the unconstrained policy is the safe policy"
+    free = dataclasses.replace(prob, unsafe=[], name=f"{prob.name}_unconstrained")
+    with tempfile.TemporaryDirectory(prefix="safepi_unconstrained_") as tmp:
+        try:
+            out = solve(free, tmp)
+        except SafepiError as exc:
+            return None, f"the unconstrained policy iteration failed ({exc})"
+    fin = out.result.final
+    if fin is None or fin.policy is None:
+        return None, f"the unconstrained policy iteration certified no policy ({out.result.message})"
+    note = f"policy iteration without unsafe sets: {out.result.status}, {len(out.result.iterates) - 1} iteration(s)"
+    return Nominal("pi", "policy iteration without unsafe sets", list(fin.policy), note), ""
+
+
+@dataclass
+class Filter:
+    """CasADi expressions of one filtered law at the symbolic state ``x``."""
+
+    u: Any  # the filtered input
+    residual: Any  # a + b u: >= 0 where the filter met its constraint
+    feasible: Any  # 1 where the QP is feasible (b != 0 or a + b u_nom >= 0), else 0
+
+
+def cbf_filter(x: Any, fx: Any, G: Any, R: np.ndarray, u_nom: Any, h: Poly, Z: Poly | None, alpha: float) -> Filter:
+    """The min-norm CBF-QP filter ``dh/dx (f + g u) + Z h >= 0`` (``alpha h`` when Z is unknown)."""
+    import casadi as ca
+
+    hx = h.to_casadi(x)
+    grad = ca.gradient(hx, x)
+    zx = Z.to_casadi(x) if Z is not None else alpha
+    a = ca.dot(grad, fx) + zx * hx
+    b = ca.mtimes(grad.T, G)  # 1 x m
+    RinvbT = ca.mtimes(ca.DM(np.linalg.inv(R)), b.T)
+    den = ca.mtimes(b, RinvbT)
+    psi = a + ca.mtimes(b, u_nom)
+    lam = ca.if_else(den > TINY, ca.fmax(0, -psi) / ca.fmax(den, TINY), 0)
+    u = u_nom + lam * RinvbT
+    feasible = ca.if_else(den > TINY, 1, ca.if_else(psi >= 0, 1, 0))
+    return Filter(u, a + ca.mtimes(b, u), feasible)

@@ -86,11 +86,18 @@ def user_nominal(text: Any, states: tuple[str, ...], inputs: tuple[str, ...]) ->
     return Nominal("nominal", "user's nominal controller", pol, ", ".join(f"{u} = {text[u]}" for u in inputs))
 
 
-def unconstrained_policy(problem_section: dict[str, Any]) -> tuple[Nominal | None, str]:
+CAPS = ("max_iterations", "alternation_rounds", "barrier_rounds")  # taken over from the compared run's settings
+
+
+def unconstrained_policy(problem_section: dict[str, Any], settings: dict[str, Any] | None = None
+                         ) -> tuple[Nominal | None, str]:
     """Policy iteration on the same problem without unsafe sets (solved into a temporary directory).
 
-    The problem is re-read from its file (``problem.file``, checked against ``problem.sha256``); returns
-    (None, reason) when that file is gone or changed, or when the unconstrained run certifies no policy.
+    The problem is re-read from its file (``problem.file``, checked against ``problem.sha256``), with the
+    iteration caps of ``settings`` (the compared run's), and solved without unsafe sets; when that certifies
+    nothing (a global C2 is often infeasible: with no unsafe set there is no safe set to localize it to), once
+    more with only :func:`far_ball` as unsafe set.  Returns (None, reason) when the file is gone or changed,
+    or when neither run certifies a policy.
     """
     from .pipeline import solve
     from .spec import load_problem
@@ -99,24 +106,50 @@ def unconstrained_policy(problem_section: dict[str, Any]) -> tuple[Nominal | Non
     if not path.is_file():
         return None, f"problem file {str(path)!r} not found: the unconstrained policy iteration was not run"
     try:
-        prob = load_problem(path)
+        caps = {k: (settings or {})[k] for k in CAPS if isinstance((settings or {}).get(k), int)}
+        prob = load_problem(path, caps or None)
     except SafepiError as exc:
         return None, f"problem file {path} unreadable ({exc})"
     if problem_section.get("sha256") and prob.sha256 and prob.sha256 != problem_section["sha256"]:
         return None, f"problem file {path} changed since the result was written: unconstrained run skipped"
     if not prob.unsafe:
         return None, "the problem has no unsafe sets: the unconstrained policy is the safe policy"
-    free = dataclasses.replace(prob, unsafe=[], name=f"{prob.name}_unconstrained")
-    with tempfile.TemporaryDirectory(prefix="safepi_unconstrained_") as tmp:
-        try:
-            out = solve(free, tmp)
-        except SafepiError as exc:
-            return None, f"the unconstrained policy iteration failed ({exc})"
-    fin = out.result.final
-    if fin is None or fin.policy is None:
-        return None, f"the unconstrained policy iteration certified no policy ({out.result.message})"
-    note = f"policy iteration without unsafe sets: {out.result.status}, {len(out.result.iterates) - 1} iteration(s)"
-    return Nominal("pi", "policy iteration without unsafe sets", list(fin.policy), note), ""
+    tried = []
+    for label, unsafe in (("without unsafe sets", []), ("with only a far ball as unsafe set", [far_ball(prob)])):
+        free = dataclasses.replace(prob, unsafe=unsafe, name=f"{prob.name}_unconstrained")
+        with tempfile.TemporaryDirectory(prefix="safepi_unconstrained_") as tmp:
+            try:
+                out = solve(free, tmp)
+            except SafepiError as exc:
+                tried.append(f"{label}: failed ({exc})")
+                continue
+        fin = out.result.final
+        if fin is None or fin.policy is None:
+            tried.append(f"{label}: certified no policy ({out.result.message})")
+            continue
+        note = (f"policy iteration {label}: {out.result.status}, {len(out.result.iterates) - 1} iteration(s)"
+                + (f" (before: {'; '.join(tried)})" if tried else ""))
+        return Nominal("pi", "policy iteration without unsafe sets", list(fin.policy), note), ""
+    return None, "the unconstrained policy iteration certified no policy: " + "; ".join(tried)
+
+
+def far_ball(prob: Any) -> Any:
+    """The unsafe set ``sum ((x_i - c_i) / s_i)^2 >= 4 n`` outside the domain box (centre c, half-widths s).
+
+    Without any unsafe set the synthesis has no safe set to localize C2 to, and a global C2 is often
+    infeasible (Example 1); this set is far outside the domain, so it constrains nothing that is compared.
+    """
+    from .spec import SemiSet
+
+    names = prob.states
+    n = len(names)
+    dom = np.asarray(prob.domain, dtype=float)
+    c, w = dom.mean(axis=1), (dom[:, 1] - dom[:, 0]) / 2
+    p = Poly.constant(names, -4.0 * n)
+    for i in range(n):
+        xi = (Poly.variable(names, names[i]) - float(c[i])) / float(w[i])
+        p = p + xi * xi
+    return SemiSet((p,), (f"outside the ball of radius 2 sqrt(n) around the domain (scaled by {w.tolist()})",))
 
 
 @dataclass

@@ -121,6 +121,7 @@ class ResultModel:
     Z0: Poly | None = None
     Z: Poly | None = None
     problem: dict[str, Any] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -194,7 +195,7 @@ def model_from_result(data: dict[str, Any]) -> ResultModel:
         simulate=dict(P.get("simulate") or {}), plot=dict(P.get("plot") or {}),
         seed=int(settings.get("seed", 0) or 0), iterates=list(iterates),
         Z0=opt_poly(it0.get("Z"), "iterates[0].Z"), Z=opt_poly(it_fin.get("Z"), f"iterates[{fin_index}].Z"),
-        problem=P,
+        problem=P, settings=dict(settings),
     )
 
 
@@ -400,7 +401,7 @@ def nominal_controllers(model: ResultModel, unconstrained: bool = False) -> tupl
     else:
         notes.append(f"LQR nominal skipped: {why}")
     if unconstrained:
-        pi, why = unconstrained_policy(model.problem)
+        pi, why = unconstrained_policy(model.problem, model.settings)
         if pi is not None:
             out.append(pi)
             notes.append(f"PI nominal: {pi.note}")
@@ -672,7 +673,7 @@ def baseline_summary(runs: list[Run], model: ResultModel) -> dict[str, dict[str,
 
 
 # --------------------------------------------------------------------------- public API
-def simulate_result(data: dict[str, Any], optimum: bool = True, unconstrained: bool = False) -> dict[str, Any]:
+def simulate_result(data: dict[str, Any], optimum: bool = True, unconstrained: bool = True) -> dict[str, Any]:
     """Simulate the controllers of a result from its initial states.
 
     Parameters
@@ -682,8 +683,9 @@ def simulate_result(data: dict[str, Any], optimum: bool = True, unconstrained: b
     optimum : bool
         Also compute the constrained optimum (IPOPT) from every initial state.
     unconstrained : bool
-        Also run policy iteration on the problem without unsafe sets (a full ``solve``, re-reading the
-        problem file) and compare with that policy, filtered.  Off by default: it costs a second solve.
+        Also run policy iteration on the problem without unsafe sets (a second ``solve`` with the same
+        iteration caps, re-reading the problem file; skipped with a note when the file is not there) and
+        compare with that policy, raw and filtered.
 
     Returns
     -------

@@ -50,7 +50,9 @@ def test_safepi_plot_writes_every_png(example1_result: Path, tmp_path: Path) -> 
     for name in FIGURES:
         assert_nonblank(out / name)
     stored = json.loads(res.read_text())
-    assert stored["simulation"]["ok"] and len(stored["simulation"]["runs"]) == 16  # stored back, 4 x 4
+    ids = [c["id"] for c in stored["simulation"]["controllers"]]
+    assert {"initial", "cbf_qp", "lqr", "lqr_cbf", "lqr_cbf0", "safe", "optimal"} <= set(ids)
+    assert stored["simulation"]["ok"] and len(stored["simulation"]["runs"]) == 4 * len(ids)  # stored back
     # a second run reuses the stored simulation; the default directory is the result's
     r = CliRunner().invoke(app, ["plot", str(res), "-q"])
     assert r.exit_code == 0, r.output

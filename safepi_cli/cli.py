@@ -122,7 +122,7 @@ def _simulate_and_plot(path: Path, data: dict[str, Any], con: Any, tolerate: boo
     """
     from .plot import write_plots
     from .result import write_json_atomic
-    from .simulate import bound_warnings, format_table, simulate_result
+    from .simulate import bound_warnings, format_baselines, format_table, simulate_result
 
     try:
         if not data.get("simulation"):
@@ -130,6 +130,8 @@ def _simulate_and_plot(path: Path, data: dict[str, Any], con: Any, tolerate: boo
             write_json_atomic(path, data)
         sim = data["simulation"]
         con.print(format_table(sim))
+        if sim.get("baselines"):
+            con.print(format_baselines(sim))
         for msg in bound_warnings(sim):
             con.print(f"[bold red]WARNING: {msg}[/bold red]")
             typer.echo(f"WARNING: {msg}", err=True)

@@ -770,6 +770,30 @@ def format_table(sim: dict[str, Any]) -> Any:
     return t
 
 
+def format_baselines(sim: dict[str, Any]) -> Any:
+    """A :class:`rich.table.Table` of the filtered nominals: the safe policy's cost ratio and their worst case."""
+    from rich import box
+    from rich.table import Table
+
+    def num(v: Any, digits: int = 4) -> str:
+        return "-" if v is None else f"{v:.{digits}g}"
+
+    t = Table(title="safe policy vs each nominal behind a CBF-QP filter: Js/J = J_safe / J_filtered, worst cases",
+              caption="; ".join(sim.get("notes", [])), box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
+    for col in ("filtered", "h", "Js/J med", "Js/J max", "J/J* max", "interv", "min h", "unsafe", "QP inf",
+                "failed"):
+        t.add_column(col, justify="left" if col in ("filtered", "h") else "right", overflow="fold",
+                     no_wrap=col in ("filtered", "h"))
+    for c, b in (sim.get("baselines") or {}).items():
+        bad = b.get("unsafe_entries") or b.get("qp_infeasible_steps")
+        t.add_row(SHORT.get(c, c), "iter 0" if b.get("barrier", "").startswith("h0") else "final",
+                  num(b.get("J_safe_over_J_median")), num(b.get("J_safe_over_J_max")), num(b.get("worst_J_over_J_opt")),
+                  num(b.get("max_intervention"), 3), num(b.get("min_h"), 2),
+                  f"[red]{b.get('unsafe_entries')}[/red]" if bad else str(b.get("unsafe_entries")),
+                  str(b.get("qp_infeasible_steps")), str(b.get("not_ok")))
+    return t
+
+
 def bound_warnings(sim: dict[str, Any]) -> list[str]:
     """Loud messages for every violated certified bound J <= V(x0) (empty when all hold)."""
     return [

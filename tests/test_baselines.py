@@ -16,7 +16,7 @@ from safepi_cli.baselines import lqr_nominal
 from safepi_cli.errors import InputError
 from safepi_cli.poly import Poly
 from safepi_cli.result import poly_from_json, poly_to_json
-from safepi_cli.simulate import format_table, simulate_result
+from safepi_cli.simulate import format_baselines, format_table, simulate_result
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -149,6 +149,8 @@ def test_printed_ratio_is_the_ratio_of_the_stored_costs(obstacle: tuple[dict[str
     assert row["J_safe_over_J_filtered_LQR"] == sim["J_safe_over_J_filtered_LQR"]
     assert _cells(row)[COLUMNS.index("J_safe / J_filtered_LQR")] == f"{sim['J_safe_over_J_filtered_LQR']:.4g}"
     assert sim["baselines"]["lqr_cbf"]["J_safe_over_J_median"] == pytest.approx(float(np.median(ratios)))
+    bt = format_baselines(sim)
+    assert bt.row_count == len(sim["baselines"]) and "lqr_cbf0" in sim["baselines"]
 
 
 def test_filter_with_final_barrier_is_feasible_from_sampled_safe_states(

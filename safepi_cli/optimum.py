@@ -5,7 +5,8 @@ interval, the dynamics hold at the collocation points, the running cost ``q + u'
 Radau quadrature.  Every unsafe set ``{p_k >= 0 for all k}`` is a *path* constraint
 ``min_k p_k(x) <= -margin`` at every collocation point (Radau's last point is the interval end, so every
 node is constrained too).  After solving, the state polynomials are evaluated on a fine grid
-(:data:`CHECK_POINTS` per interval) and the unsafe margins checked there; a violation between collocation
+(:data:`CHECK_POINTS` per interval), every interval is replayed by CVODES from its node under its input
+polynomial (a true trajectory piece, sampled on the same grid), and the unsafe margins are checked on both; a violation between collocation
 points re-solves with a larger margin (at most :data:`REFINE_ROUNDS` times), and what the check found is
 reported, never hidden.
 
@@ -47,7 +48,11 @@ class OptimumRecord:
     optimality : str
         ``global`` (convex discretized program) or ``local`` (a KKT point of a nonconvex program).
     path_min_margin : float or None
-        Minimum over the fine grid of every unsafe margin ``-min_k p_k`` (>= 0: outside every set).
+        Minimum over the fine grid of every unsafe margin ``-min_k p_k`` (>= 0: outside every set), on the
+        collocation polynomials and on the replay.
+    J_replay, defect : float or None
+        The cost of the replay (every interval integrated by CVODES from its node under its input polynomial)
+        and its largest node defect: how far the collocation path is from a true trajectory.
     path_feasible : bool or None
         ``path_min_margin >= 0`` (None without unsafe sets).
     margin : float
@@ -62,6 +67,8 @@ class OptimumRecord:
     path_min_margin: float | None = None
     path_feasible: bool | None = None
     margin: float = UNSAFE_MARGIN
+    J_replay: float | None = None
+    defect: float | None = None
     starts: int = 0
     notes: list[str] = field(default_factory=list)
 
@@ -140,6 +147,7 @@ class OptimalProblem:
     tau: np.ndarray
     unsafe: list[list[Poly]]
     convex: bool
+    replay: Any = None  # CVODES over each interval from its node with the interval's input polynomial (mapped)
 
 
 def build_optimal(f: list[Poly], g: list[list[Poly]], q: Poly, R: np.ndarray, unsafe: list[list[Poly]],
@@ -192,7 +200,36 @@ def build_optimal(f: list[Poly], g: list[list[Poly]], q: Poly, R: np.ndarray, un
     opti.minimize(Jtot)
     opti.solver("ipopt", {"print_time": False, "error_on_fail": False, "show_eval_warnings": False},
                 {"print_level": 0, "sb": "yes", "max_iter": 1000, "tol": 1e-10, "acceptable_tol": 1e-8})
-    return OptimalProblem(opti, X, Xc, U, x0, margin, Jtot, N, n, m, tau, unsafe, is_convex(f, g, q, unsafe))
+    # the replay: each interval integrated by CVODES from its node under u(t) = the Lagrange polynomial
+    # through the interval's collocation inputs, sampled at CHECK_POINTS points
+    t, c, p = ca.SX.sym("t"), ca.SX.sym("c"), ca.SX.sym("p", m * d)
+    Lc = [1.0] * d
+    s_ = t / h
+    for j in range(d):
+        for r in range(d):
+            if r != j:
+                Lc[j] = Lc[j] * (s_ - tau[1 + r]) / (tau[1 + j] - tau[1 + r])
+    u_t = ca.mtimes(ca.reshape(p, m, d), ca.vertcat(*Lc))
+    rhs_t, cost_t = dyn(xs, u_t)
+    sub = list(h * np.linspace(0.0, 1.0, CHECK_POINTS + 1)[1:])
+    replay = ca.integrator("replay", "cvodes", {"x": ca.vertcat(xs, c), "p": p, "t": t, "ode": ca.vertcat(rhs_t, cost_t)},
+                           0.0, sub, {"reltol": 1e-10, "abstol": 1e-10, "max_num_steps": 20000,
+                                      "disable_internal_warnings": True}).map(N)
+    return OptimalProblem(opti, X, Xc, U, x0, margin, Jtot, N, n, m, tau, unsafe, is_convex(f, g, q, unsafe),
+                          replay)
+
+
+def replay(op: OptimalProblem, X: np.ndarray, U: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """Integrate every interval from its node under its input polynomial (CVODES).
+
+    Returns the replayed cost (sum over the intervals), the largest node defect ``|x_end - X_{k+1}|`` and the
+    replayed states on :data:`CHECK_POINTS` points per interval, shape (N * P, n).
+    """
+    z0 = np.vstack([X[:-1].T, np.zeros((1, op.N))])
+    p = U.reshape(op.N, DEGREE * op.m).T
+    Zs = np.array(op.replay(x0=z0, p=p)["xf"]).T.reshape(op.N, CHECK_POINTS, op.n + 1)
+    defect = float(np.abs(Zs[:, -1, :op.n] - X[1:]).max())
+    return float(Zs[:, -1, op.n].sum()), defect, Zs[:, :, :op.n].reshape(-1, op.n)
 
 
 def _interior(tau: np.ndarray, Xg: np.ndarray, N: int) -> np.ndarray:
@@ -259,7 +296,8 @@ def solve_optimal(op: OptimalProblem, x0: np.ndarray, warm: list[tuple[np.ndarra
         rounds = 0
         pm = None
         while sol is not None:
-            pm = path_margin(op.unsafe, fine_path(op, sol[0], sol[1]))
+            J_rep, defect, Xrep = replay(op, sol[0], sol[2])
+            pm = path_margin(op.unsafe, np.vstack([fine_path(op, sol[0], sol[1]), Xrep]))
             if pm is None or pm >= 0 or rounds >= REFINE_ROUNDS:
                 break
             rounds += 1
@@ -273,7 +311,10 @@ def solve_optimal(op: OptimalProblem, x0: np.ndarray, warm: list[tuple[np.ndarra
             continue
         feasible = None if pm is None else bool(pm >= 0)
         rec = OptimumRecord(J, sol[0], "ok", f"IPOPT: {status}", "global" if op.convex else "local",
-                            pm, feasible, margin)
+                            pm, feasible, margin, J_replay=J_rep, defect=defect)
+        if abs(J_rep - J) > 1e-3 * max(abs(J), 1e-12):
+            rec.notes.append(f"the replayed cost {J_rep:.6g} differs from the collocation cost by more than 0.1%: "
+                             "refine simulate.steps")
         if rounds:
             rec.notes.append(f"path constraint violated between collocation points: re-solved {rounds} time(s) "
                              f"with margin {margin:.3g}")

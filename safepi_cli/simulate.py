@@ -243,12 +243,14 @@ class Run:
     qp_infeasible_steps: int | None = None
     optimality: str | None = None
     path_min_margin: float | None = None
+    J_replay: float | None = None
+    replay_defect: float | None = None
     x: list[list[float]] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
         for k in ("J", "J_over_J_opt", "V_x0", "h_min", "h0_min", "final_distance", "J_over_J_filtered_LQR",
-                  "intervention", "filter_min_residual", "path_min_margin"):
+                  "intervention", "filter_min_residual", "path_min_margin", "J_replay", "replay_defect"):
             d[k] = _clean(d[k])
         d["unsafe_min"] = [_clean(v) for v in self.unsafe_min]
         d["x"] = [[_clean(v) for v in row] for row in self.x]
@@ -598,6 +600,7 @@ def _optimal_runs(model: ResultModel, st: SimSettings, X0: np.ndarray, runs: lis
             rec.message = rec.message.replace("best of 1 start(s)", f"best of {len(warm)} start(s)")
         run.outcome, run.message, run.optimality, run.path_min_margin = (rec.status, "; ".join([rec.message, *rec.notes]),
                                                                          rec.optimality, rec.path_min_margin)
+        run.J_replay, run.replay_defect = rec.J_replay, rec.defect
         if rec.X is not None:
             _fill_metrics(run, model, rec.X, None)
             run.J = rec.J
@@ -762,6 +765,8 @@ def format_table(sim: dict[str, Any]) -> Any:
         if entered != "out":
             entered = f"[red]IN {entered}[/red]"
         outcome = r["outcome"] if r["outcome"] == "ok" else f"[yellow]{r['outcome']}[/yellow]"
+        if r.get("optimality"):
+            outcome += f" ({r['optimality']})"
         if r.get("qp_infeasible_steps"):
             outcome += f" [red]QP infeasible x{r['qp_infeasible_steps']}[/red]"
         t.add_row(x0, SHORT.get(r["controller"], r["controller"]), outcome, num(r.get("J")),

@@ -52,6 +52,8 @@ def test_closed_form_constrained_optimum_of_the_scalar_integrator() -> None:
     x_exact = np.where(t < tau, C * np.cosh(np.clip(tau - t, 0, None)), C)
     np.testing.assert_allclose(rec.X[:, 0], x_exact, atol=2e-3)
     assert rec.path_feasible and rec.path_min_margin >= 0
+    # the replay (each interval integrated by CVODES under its input polynomial) is a true trajectory
+    assert rec.defect < 1e-7 and rec.J_replay == pytest.approx(J_exact, abs=1e-3)
 
 
 def test_unconstrained_path_would_cross_the_bound() -> None:

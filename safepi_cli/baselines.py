@@ -18,8 +18,10 @@ The filter, with a certified barrier h and its C4 multiplier Z::
 The constraint is exactly C4's, so the certified policy is a feasible point wherever C4's SOS identity
 holds (everywhere): the QP is feasible on the whole state space, and a run that finds it infeasible is a
 bug.  One affine constraint ``a + b u >= 0`` has the closed-form minimizer
-``u = u_nom + max(0, -(a + b u_nom)) R^-1 b' / (b R^-1 b')``.  (Input bounds would make it a small QP; the
-problem format has none yet.)
+``u = u_nom + max(0, -(a + b u_nom)) R^-1 b' / (b R^-1 b')``.  With input bounds (``input_bounds`` in the
+problem section) it is a small QP, solved exactly by a monotone one-dimensional search (see
+:func:`cbf_filter`); then it can be infeasible (the certified policy need not respect the bounds), and every
+law is saturated, as an actuator would.
 """
 
 from __future__ import annotations
@@ -161,8 +163,54 @@ class Filter:
     feasible: Any  # 1 where the QP is feasible (b != 0 or a + b u_nom >= 0), else 0
 
 
-def cbf_filter(x: Any, fx: Any, G: Any, R: np.ndarray, u_nom: Any, h: Poly, Z: Poly | None, alpha: float) -> Filter:
-    """The min-norm CBF-QP filter ``dh/dx (f + g u) + Z h >= 0`` (``alpha h`` when Z is unknown)."""
+def input_bounds(problem_section: dict[str, Any], inputs: tuple[str, ...]) -> np.ndarray | None:
+    """The problem's ``input_bounds`` as an (m, 2) array (+-inf where unbounded), None when there are none.
+
+    Accepted encodings (issue 12's problem field, as the result file may store it): a mapping
+    ``{input: [lo, hi]}`` or a list of ``[lo, hi]`` (or null) per input.
+    """
+    raw = problem_section.get("input_bounds")
+    if not raw:
+        return None
+    B = np.tile([-np.inf, np.inf], (len(inputs), 1))
+    try:
+        items = raw.items() if isinstance(raw, dict) else zip(inputs, raw, strict=True)
+        for u, lohi in items:
+            if u not in inputs:
+                raise InputError(f"problem.input_bounds: {u!r} is not an input")
+            if lohi is not None:
+                lo, hi = (float(v) if v is not None else s for v, s in zip(lohi, (-np.inf, np.inf), strict=True))
+                if not lo < hi:
+                    raise InputError(f"problem.input_bounds.{u}: need lo < hi")
+                B[inputs.index(u)] = (lo, hi)
+    except (TypeError, ValueError):
+        raise InputError("problem.input_bounds: expected {input: [lo, hi]} or a list of [lo, hi]") from None
+    return B if np.isfinite(B).any() else None
+
+
+def saturate(u: Any, bounds: np.ndarray | None) -> Any:
+    """``clip(u, lo, hi)`` as a CasADi expression (u itself without bounds): what an actuator applies."""
+    import casadi as ca
+
+    if bounds is None:
+        return u
+    return ca.fmin(ca.fmax(u, ca.DM(bounds[:, 0])), ca.DM(bounds[:, 1]))
+
+
+BISECTIONS = 80
+BIG = 1e8  # an infinite bound in the bisection's bracket
+
+
+def cbf_filter(x: Any, fx: Any, G: Any, R: np.ndarray, u_nom: Any, h: Poly, Z: Poly | None, alpha: float,
+               bounds: np.ndarray | None = None) -> Filter:
+    """The CBF-QP filter ``min ||u - u_nom||_R^2 s.t. dh/dx (f + g u) + Z h >= 0`` (``alpha h`` when Z is unknown).
+
+    Without bounds: the closed-form min-norm solution.  With bounds lo <= u <= hi (R diagonal): the KKT point
+    is ``u(lam) = clip(u_nom + lam R^-1 b', lo, hi)`` with the smallest ``lam >= 0`` such that
+    ``a + b u(lam) >= 0``; ``a + b u(lam)`` is continuous and nondecreasing in lam, so lam is found by
+    bisection (:data:`BISECTIONS` halvings, unrolled into the expression).  The QP is infeasible exactly when
+    even the fully saturated ``u(lam_max)`` misses the constraint; that input is applied and the step flagged.
+    """
     import casadi as ca
 
     hx = h.to_casadi(x)
@@ -173,7 +221,33 @@ def cbf_filter(x: Any, fx: Any, G: Any, R: np.ndarray, u_nom: Any, h: Poly, Z: P
     RinvbT = ca.mtimes(ca.DM(np.linalg.inv(R)), b.T)
     den = ca.mtimes(b, RinvbT)
     psi = a + ca.mtimes(b, u_nom)
-    lam = ca.if_else(den > TINY, ca.fmax(0, -psi) / ca.fmax(den, TINY), 0)
-    u = u_nom + lam * RinvbT
-    feasible = ca.if_else(den > TINY, 1, ca.if_else(psi >= 0, 1, 0))
+    if bounds is None:
+        lam = ca.if_else(den > TINY, ca.fmax(0, -psi) / ca.fmax(den, TINY), 0)
+        u = u_nom + lam * RinvbT
+        feasible = ca.if_else(den > TINY, 1, ca.if_else(psi >= 0, 1, 0))
+        return Filter(u, a + ca.mtimes(b, u), feasible)
+    if np.count_nonzero(R - np.diag(np.diag(R))):
+        raise SafepiError("the CBF-QP filter with input bounds needs a diagonal R")
+    lo, hi = ca.DM(np.maximum(bounds[:, 0], -BIG)), ca.DM(np.minimum(bounds[:, 1], BIG))
+
+    def u_of(lam: Any) -> Any:
+        return ca.fmin(ca.fmax(u_nom + lam * RinvbT, lo), hi)
+
+    def g_of(lam: Any) -> Any:
+        return a + ca.mtimes(b, u_of(lam))
+
+    # lam_max: past it every input with authority is saturated in the direction of b
+    dirs = ca.fabs(RinvbT)
+    safe_d = ca.fmax(dirs, TINY)
+    reach = ca.fmax(ca.fmax((hi - u_nom) / safe_d, (u_nom - lo) / safe_d), 0)
+    lam_max = ca.mmax(ca.if_else(dirs > TINY, reach, 0)) + 1
+    lo_l, hi_l = ca.SX(0), lam_max
+    for _ in range(BISECTIONS):
+        mid = (lo_l + hi_l) / 2
+        ok = g_of(mid) >= 0
+        lo_l, hi_l = ca.if_else(ok, lo_l, mid), ca.if_else(ok, mid, hi_l)
+    g0 = g_of(0)
+    lam = ca.if_else(g0 >= 0, 0, hi_l)
+    u = u_of(lam)
+    feasible = ca.if_else(g_of(lam_max) >= 0, 1, 0)
     return Filter(u, a + ca.mtimes(b, u), feasible)

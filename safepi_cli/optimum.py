@@ -69,6 +69,7 @@ class OptimumRecord:
     margin: float = UNSAFE_MARGIN
     J_replay: float | None = None
     defect: float | None = None
+    U: np.ndarray | None = None  # inputs at the collocation points, shape (N * d, m)
     starts: int = 0
     notes: list[str] = field(default_factory=list)
 
@@ -151,8 +152,11 @@ class OptimalProblem:
 
 
 def build_optimal(f: list[Poly], g: list[list[Poly]], q: Poly, R: np.ndarray, unsafe: list[list[Poly]],
-                  horizon: float, N: int) -> OptimalProblem:
-    """The Radau collocation program over ``N`` intervals of the horizon (see the module docstring)."""
+                  horizon: float, N: int, bounds: np.ndarray | None = None) -> OptimalProblem:
+    """The Radau collocation program over ``N`` intervals of the horizon (see the module docstring).
+
+    ``bounds`` (m, 2), +-inf where unbounded: input bounds, enforced at every collocation point.
+    """
     import casadi as ca
 
     n, m, d = len(f), R.shape[0], DEGREE
@@ -196,6 +200,11 @@ def build_optimal(f: list[Poly], g: list[list[Poly]], q: Poly, R: np.ndarray, un
     opti.subject_to(X[:, 1:] == Xc[:, d - 1::d])  # Radau: the last collocation point is the interval end
     if unsafe:
         opti.subject_to(ca.vec(Mk) <= -margin)
+    for j in range(m if bounds is not None else 0):
+        if np.isfinite(bounds[j, 0]):
+            opti.subject_to(U[j, :] >= float(bounds[j, 0]))
+        if np.isfinite(bounds[j, 1]):
+            opti.subject_to(U[j, :] <= float(bounds[j, 1]))
     Jtot = ca.sum2(Jk)
     opti.minimize(Jtot)
     opti.solver("ipopt", {"print_time": False, "error_on_fail": False, "show_eval_warnings": False},
@@ -311,7 +320,7 @@ def solve_optimal(op: OptimalProblem, x0: np.ndarray, warm: list[tuple[np.ndarra
             continue
         feasible = None if pm is None else bool(pm >= 0)
         rec = OptimumRecord(J, sol[0], "ok", f"IPOPT: {status}", "global" if op.convex else "local",
-                            pm, feasible, margin, J_replay=J_rep, defect=defect)
+                            pm, feasible, margin, J_replay=J_rep, defect=defect, U=sol[2])
         if abs(J_rep - J) > 1e-3 * max(abs(J), 1e-12):
             rec.notes.append(f"the replayed cost {J_rep:.6g} differs from the collocation cost by more than 0.1%: "
                              "refine simulate.steps")

@@ -39,7 +39,16 @@ from typing import Any
 
 import numpy as np
 
-from .baselines import Filter, Nominal, cbf_filter, lqr_nominal, unconstrained_policy, user_nominal
+from .baselines import (
+    Filter,
+    Nominal,
+    cbf_filter,
+    input_bounds,
+    lqr_nominal,
+    saturate,
+    unconstrained_policy,
+    user_nominal,
+)
 from .errors import InputError, SafepiError
 from .optimum import build_optimal, solve_optimal
 from .poly import Poly
@@ -122,6 +131,7 @@ class ResultModel:
     Z: Poly | None = None
     problem: dict[str, Any] = field(default_factory=dict)
     settings: dict[str, Any] = field(default_factory=dict)
+    bounds: np.ndarray | None = None  # (m, 2) input bounds, +-inf where unbounded
 
     @property
     def n(self) -> int:
@@ -195,7 +205,7 @@ def model_from_result(data: dict[str, Any]) -> ResultModel:
         simulate=dict(P.get("simulate") or {}), plot=dict(P.get("plot") or {}),
         seed=int(settings.get("seed", 0) or 0), iterates=list(iterates),
         Z0=opt_poly(it0.get("Z"), "iterates[0].Z"), Z=opt_poly(it_fin.get("Z"), f"iterates[{fin_index}].Z"),
-        problem=P, settings=dict(settings),
+        problem=P, settings=dict(settings), bounds=input_bounds(P, inputs),
     )
 
 
@@ -426,22 +436,24 @@ def controller_expressions(model: ResultModel, x: Any, alpha: float, nominals: l
     fx, G = _casadi_vec(model.f, x), _g_matrix(model, x)
     out: dict[str, Law] = {}
 
+    B = model.bounds
+
     def filtered(name: str, un: Any, h: Poly | None, Z: Poly | None) -> None:
         if h is not None:
-            flt = cbf_filter(x, fx, G, model.R, un, h, Z, alpha)
-            out[name] = Law(name, flt.u, un, flt)
+            flt = cbf_filter(x, fx, G, model.R, un, h, Z, alpha, B)
+            out[name] = Law(name, flt.u, saturate(un, B), flt)
 
     if model.u0 is not None:
         u0 = _casadi_vec(model.u0, x)
-        out["initial"] = Law("initial", u0)
+        out["initial"] = Law("initial", saturate(u0, B))
         filtered("cbf_qp", u0, model.h0, model.Z0)
     for nom in nominals or []:
         un = _casadi_vec(nom.policy, x)
-        out[nom.id] = Law(nom.id, un)
+        out[nom.id] = Law(nom.id, saturate(un, B))
         filtered(f"{nom.id}_cbf", un, model.h, model.Z)
         filtered(f"{nom.id}_cbf0", un, model.h0, model.Z0)
     if model.policy is not None:
-        out["safe"] = Law("safe", _casadi_vec(model.policy, x))
+        out["safe"] = Law("safe", saturate(_casadi_vec(model.policy, x), B))
     return out
 
 
@@ -576,7 +588,7 @@ WARM_ORDER = ("safe", "lqr_cbf", "pi_cbf", "nominal_cbf", "cbf_qp", "initial")
 def _optimal_runs(model: ResultModel, st: SimSettings, X0: np.ndarray, runs: list[Run],
                   traj: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]]) -> list[Run]:
     """The constrained optimum from every initial state, warm-started from the feedback trajectories."""
-    op = build_optimal(model.f, model.g, model.q, model.R, model.unsafe, st.horizon, st.steps)
+    op = build_optimal(model.f, model.g, model.q, model.R, model.unsafe, st.horizon, st.steps, model.bounds)
     out = []
     for i, x0 in enumerate(X0):
         t = time.perf_counter()
@@ -709,6 +721,11 @@ def simulate_result(data: dict[str, Any], optimum: bool = True, unconstrained: b
     grid = np.linspace(0.0, st.horizon, st.steps + 1)
     x = ca.SX.sym("x", model.n)
     nominals, notes = nominal_controllers(model, unconstrained)
+    if model.bounds is not None:
+        notes.append("input bounds " + ", ".join(f"{u} in [{lo:g}, {hi:g}]" for u, (lo, hi)
+                                                 in zip(model.inputs, model.bounds, strict=True))
+                     + ": every law is saturated (as the actuator would), each filter is the QP with the bounds, "
+                       "the optimum respects them")
     if model.m and (model.Z is None or model.Z0 is None):
         notes.append(f"no C4 multiplier Z stored: the filters use the class-K term alpha h, alpha = {st.alpha:g}")
     laws = controller_expressions(model, x, st.alpha, nominals)

@@ -194,3 +194,85 @@ def test_unconstrained_policy_iteration_nominal(obstacle: tuple[dict[str, Any], 
             assert opt[r["x0_index"]] <= r["J"] * (1 + 1e-3), r["controller"]
 
 
+
+
+# --------------------------------------------------------------------------- input bounds
+def bounded_case(x0: float, A: float, bounds: list[float], c: float, unsafe: list[list[Poly]] | None = None,
+                 T: float = 4.0, sign: float = 1.0) -> dict[str, Any]:
+    """x' = A x + u, q = x^2, R = 1, barrier h = sign (x - c) with Z = 1, ``input_bounds: {u: bounds}``."""
+    names, inputs = ("x",), ("u",)
+    h = Poly(names, [[0], [1]], [-sign * c, sign])
+    f = [Poly(names, [[1]], [A])] if A else [Poly.zero(names)]
+    data = make_result(names, inputs, f, [[const(names, 1.0)]], quad(names, np.eye(1)), np.eye(1),
+                       [Poly(names, [[1]], [-1.0])], h, quad(names, np.eye(1)), unsafe=unsafe, domain=[[-3.0, 3.0]],
+                       simulate={"horizon": T, "steps": 400, "initial_states": [[x0]]})
+    data["iterates"][0]["Z"] = poly_to_json(Poly.constant(names, 1.0))
+    data["problem"]["input_bounds"] = {"u": bounds}
+    return data
+
+
+def test_bounded_filter_follows_the_closed_form_kkt_path() -> None:
+    """x' = u, u in [-0.8, 1], u_nom = -x, constraint u >= -(x - c): the QP's answer is max(-x, -(x - c), -0.8).
+
+    From x0 = 2, c = 0.5: u = -0.8 until x = 1.3 (t1 = 0.875), then u = -(x - c), x = c + 0.8 e^-(t - t1).
+    The intervention against the saturated nominal clip(-x) is 0, then (0.8 (1 - e^-s))^2 until x = 0.8
+    (s1 = ln(8/3)), then c^2.
+    """
+    c, T = 0.5, 4.0
+    sim = simulate_result(bounded_case(2.0, 0.0, [-0.8, 1.0], c, T=T), optimum=False, unconstrained=False)
+    r = next(r for r in sim["runs"] if r["controller"] == "lqr_cbf")
+    t = np.array(sim["t"])
+    t1 = 0.7 / 0.8
+    x_exact = np.where(t <= t1, 2.0 - 0.8 * t, c + 0.8 * np.exp(-(t - t1)))
+    np.testing.assert_allclose(np.array(r["x"])[:, 0], x_exact, atol=1e-7)
+    s1, s2 = math.log(8 / 3), T - t1
+    prim = lambda s: s + 2 * math.exp(-s) - math.exp(-2 * s) / 2  # noqa: E731 - int (1 - e^-s)^2
+    interv = 0.64 * (prim(s1) - prim(0.0)) + c * c * (s2 - s1)
+    assert r["intervention"] == pytest.approx(interv, rel=1e-6)
+    d = 0.8
+    J1 = (2.0**3 - 1.3**3) / (3 * 0.8) + 0.64 * t1  # int x^2 + u^2 on the saturated arc
+    J2 = c * c * s2 + 2 * c * d * (1 - math.exp(-s2)) + d * d * (1 - math.exp(-2 * s2))
+    assert r["J"] == pytest.approx(J1 + J2, rel=1e-6)
+    assert r["qp_infeasible_steps"] == 0 and "input bounds u in [-0.8, 1]" in " ".join(sim["notes"])
+
+
+def test_bounded_filter_reports_infeasibility_outside_the_controlled_invariant_set() -> None:
+    """x' = x + u, |u| <= 1, barrier h = 2 - x, Z = 1: the QP needs u <= 2 - 2x, infeasible for x > 1.5.
+
+    Every x > 1 escapes under |u| <= 1 (x' >= x - 1 > 0), so from x0 = 1.2 the filtered LQR reaches x = 1.5,
+    the QP becomes infeasible and the run enters the unsafe set x >= 2.1; from x0 = 0.9 it stays feasible.
+    """
+    names = ("x",)
+    unsafe = [[Poly(names, [[0], [1]], [-2.1, 1.0])]]
+    by = {}
+    for x0 in (0.9, 1.2):
+        sim = simulate_result(bounded_case(x0, 1.0, [-1.0, 1.0], 2.0, unsafe=unsafe, sign=-1.0), optimum=False,
+                              unconstrained=False)
+        by[x0] = next(r for r in sim["runs"] if r["controller"] == "lqr_cbf")
+        X = np.array(by[x0]["x"])[:, 0]
+        if x0 == 1.2:
+            con = Console(record=True, width=250)
+            con.print(format_table(sim))
+            assert "QP infeasible" in con.export_text()
+    assert by[0.9]["qp_infeasible_steps"] == 0 and not by[0.9]["entered_unsafe"]
+    assert by[1.2]["qp_infeasible_steps"] > 0 and by[1.2]["entered_unsafe"]
+    X = np.array(by[1.2]["x"])[:, 0]
+    t = np.linspace(0, 4.0, 401)[: X.size]
+    k = int(np.argmax(X > 1.5))  # x' = x - 1 under full braking until the filter gives up: x = 1 + 0.2 e^t
+    np.testing.assert_allclose(X[:k], 1 + 0.2 * np.exp(t[:k]), atol=1e-6)
+
+
+def test_optimum_respects_input_bounds() -> None:
+    """x' = u, |u| <= 0.2 from x0 = 1: no path descends faster than 0.2, the bound is active, and the cost
+    exceeds the unbounded optimum x0^2 tanh(T)."""
+    from safepi_cli.optimum import build_optimal, solve_optimal
+
+    names = ("x",)
+    N, T = 60, 3.0
+    op = build_optimal([Poly.zero(names)], [[Poly.constant(names, 1.0)]], Poly(names, [[2]], [1.0]), np.eye(1), [],
+                       T, N, np.array([[-0.2, 0.2]]))
+    rec = solve_optimal(op, np.array([1.0]), [(np.ones((N + 1, 1)), np.zeros((N + 1, 1)))])
+    t = np.linspace(0, T, N + 1)
+    assert np.all(rec.X[:, 0] >= 1.0 - 0.2 * t - 1e-6)
+    assert np.abs(rec.U).max() <= 0.2 + 1e-8 and rec.U.min() == pytest.approx(-0.2, abs=1e-8)  # active
+    assert rec.J > np.tanh(T) + 0.1  # the unbounded optimum x0^2 tanh(T) is out of reach

@@ -125,6 +125,9 @@ def unconstrained_policy(problem_section: dict[str, Any], settings: dict[str, An
             except SafepiError as exc:
                 tried.append(f"{label}: failed ({exc})")
                 continue
+            except Exception as exc:  # noqa: BLE001 - a baseline's crash must not lose the certified result
+                tried.append(f"{label}: crashed ({type(exc).__name__}: {exc})")
+                continue
         fin = out.result.final
         if fin is None or fin.policy is None:
             tried.append(f"{label}: certified no policy ({out.result.message})")

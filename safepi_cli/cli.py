@@ -122,7 +122,8 @@ def _simulate_and_plot(path: Path, data: dict[str, Any], con: Any, tolerate: boo
     """
     from .plot import write_plots
     from .result import write_json_atomic
-    from .simulate import bound_warnings, format_baselines, format_table, simulate_result
+    from .simreport import bound_warnings, format_baselines, format_table
+    from .simulate import simulate_result
 
     try:
         if not data.get("simulation"):

@@ -43,16 +43,15 @@ from .baselines import (
     Filter,
     Nominal,
     cbf_filter,
-    input_bounds,
     lqr_nominal,
     saturate,
     unconstrained_policy,
     user_nominal,
 )
-from .errors import InputError, SafepiError
+from .errors import InputError
 from .optimum import build_optimal, solve_optimal
 from .poly import Poly
-from .result import poly_from_json, problem_data
+from .simmodel import ResultModel, SimulationError, model_from_result
 
 NOMINALS = ("lqr", "pi", "nominal")
 CONTROLLERS = ("initial", "cbf_qp", *(f"{c}{s}" for c in NOMINALS for s in ("", "_cbf", "_cbf0")), "safe",
@@ -78,135 +77,6 @@ DEFAULT_ALPHA = 1.0  # class-K gain of the filter only for old result files with
 DEFAULT_SAMPLES = 6
 BOUND_RTOL = 1e-6  # relative slack of the check J <= V(x0) (integration error)
 RESIDUAL_TOL = 1e-7  # a filter residual below -RESIDUAL_TOL * (1 + |a|) at a grid point counts as QP infeasible
-
-
-class SimulationError(SafepiError):
-    """A result cannot be simulated (no certified iterate, inconsistent data)."""
-
-
-# --------------------------------------------------------------------------- the result, decoded
-@dataclass
-class ResultModel:
-    """What the simulation and the plots need from a result file, as polynomials.
-
-    Attributes
-    ----------
-    states, inputs : tuple of str
-        Variable names.
-    f, g : list of Poly, list of list of Poly
-        Drift (n) and input matrix (n x m).
-    q, R : Poly, ndarray
-        Running cost ``q(x) + u'Ru``.
-    unsafe : list of list of Poly
-        Unsafe set j is ``{p >= 0 for every p in unsafe[j]}``.
-    domain : ndarray, shape (n, 2)
-        The box Omega.
-    u0, h0, V0, Z0 : initial policy, barrier, value and C4 multiplier (iterate 0)
-    policy, h, V, delta, Z : final safe policy, barrier, value, slack and C4 multiplier
-    """
-
-    name: str
-    states: tuple[str, ...]
-    inputs: tuple[str, ...]
-    f: list[Poly]
-    g: list[list[Poly]]
-    q: Poly
-    R: np.ndarray
-    unsafe: list[list[Poly]]
-    unsafe_text: list[str]
-    domain: np.ndarray
-    u0: list[Poly] | None
-    h0: Poly | None
-    V0: Poly | None
-    policy: list[Poly] | None
-    h: Poly | None
-    V: Poly | None
-    delta: float
-    final_index: int
-    simulate: dict[str, Any]
-    plot: dict[str, Any]
-    seed: int
-    iterates: list[dict[str, Any]] = field(default_factory=list)
-    Z0: Poly | None = None
-    Z: Poly | None = None
-    problem: dict[str, Any] = field(default_factory=dict)
-    settings: dict[str, Any] = field(default_factory=dict)
-    bounds: np.ndarray | None = None  # (m, 2) input bounds, +-inf where unbounded
-
-    @property
-    def n(self) -> int:
-        return len(self.states)
-
-    @property
-    def m(self) -> int:
-        return len(self.inputs)
-
-
-def _polys(d: Any, names: tuple[str, ...], where: str) -> list[Poly] | None:
-    if d is None:
-        return None
-    if not isinstance(d, list):
-        raise InputError(f"{where}: expected a list of polynomials")
-    return [poly_from_json(p, names, f"{where}[{i}]") for i, p in enumerate(d)]
-
-
-def model_from_result(data: dict[str, Any]) -> ResultModel:
-    """Decode the parts of a result file that simulation and plotting use.
-
-    Parameters
-    ----------
-    data : dict
-        A parsed ``result.json`` (see :func:`safepi_cli.result.read_result`).
-
-    Returns
-    -------
-    ResultModel
-
-    Raises
-    ------
-    InputError
-        The problem section is malformed.
-    SimulationError
-        The result holds no certified iterate.
-    """
-    if not isinstance(data.get("problem"), dict):
-        raise InputError("result file: 'problem' must be a mapping")
-    P = data["problem"]
-    pd = problem_data(P)
-    names, inputs, f, g, R, unsafe, unsafe_text = pd.names, pd.inputs, pd.f, pd.g, pd.R, pd.unsafe, pd.unsafe_text
-    q = pd.q if pd.q is not None else Poly.zero(names)
-    if pd.domain is None:
-        raise InputError("problem section: domain is missing")
-    domain = pd.domain
-    iterates = data.get("iterates") or []
-    if not iterates:
-        raise SimulationError("the result holds no certified iterate: nothing to simulate or plot")
-    it0 = iterates[0]
-    fin = data.get("final") or {
-        "index": iterates[-1].get("index", len(iterates) - 1),
-        "V": iterates[-1].get("V"), "policy": iterates[-1].get("policy"),
-        "barrier": iterates[-1].get("h"), "delta": iterates[-1].get("delta", 0.0),
-    }
-
-    def opt_poly(d: Any, where: str) -> Poly | None:
-        return None if d is None else poly_from_json(d, names, where)
-
-    settings = data.get("settings") or {}
-    fin_index = int(fin.get("index", len(iterates) - 1))
-    it_fin = next((it for it in iterates if it.get("index") == fin_index), iterates[-1])
-    return ResultModel(
-        name=str(P.get("name", "result")), states=names, inputs=inputs, f=f, g=g, q=q, R=R,
-        unsafe=unsafe, unsafe_text=unsafe_text, domain=domain,
-        u0=_polys(it0.get("policy"), names, "iterates[0].policy"),
-        h0=opt_poly(it0.get("h"), "iterates[0].h"), V0=opt_poly(it0.get("V"), "iterates[0].V"),
-        policy=_polys(fin.get("policy"), names, "final.policy"),
-        h=opt_poly(fin.get("barrier"), "final.barrier"), V=opt_poly(fin.get("V"), "final.V"),
-        delta=float(fin.get("delta") or 0.0), final_index=int(fin.get("index", len(iterates) - 1)),
-        simulate=dict(P.get("simulate") or {}), plot=dict(P.get("plot") or {}),
-        seed=int(settings.get("seed", 0) or 0), iterates=list(iterates),
-        Z0=opt_poly(it0.get("Z"), "iterates[0].Z"), Z=opt_poly(it_fin.get("Z"), f"iterates[{fin_index}].Z"),
-        problem=P, settings=dict(settings), bounds=input_bounds(P, inputs),
-    )
 
 
 # --------------------------------------------------------------------------- records
@@ -752,74 +622,4 @@ def simulate_result(data: dict[str, Any], optimum: bool = True, unconstrained: b
     }
 
 
-def format_table(sim: dict[str, Any]) -> Any:
-    """A :class:`rich.table.Table` of a simulation: one row per initial state and controller."""
-    from rich import box
-    from rich.table import Table
-
-    def num(v: Any, digits: int = 4) -> str:
-        return "-" if v is None else f"{v:.{digits}g}"
-
-    s = sim.get("settings", {})
-    ratio = sim.get("J_safe_over_J_filtered_LQR")
-    head = "" if ratio is None else f"; J_safe / J_filtered_LQR = {num(ratio)} (median)"
-    t = Table(title=f"closed loop over the horizon T = {s.get('horizon', '?')}: cost J, bound V(x0) (safe policy)"
-                    + head,
-              caption="u0 initial policy; +CBF: behind the CBF-QP filter with the final (h, Z), +CBF0: with (h0, Z0); "
-                      "LQR of the linearization, PI without unsafe sets, nom the user's; optimum IPOPT (J*); "
-                      "J/fLQR = J / J of LQR+CBF; interv. = int ||u - u_nom||_R^2 dt",
-              box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
-    for col in ("x0", "ctrl", "outcome", "J", "J/J*", "J/fLQR", "V(x0)", "min h", "unsafe", "interv.", "|x(T)|"):
-        t.add_column(col, justify="left" if col in ("ctrl", "outcome") else "right", no_wrap=True)
-    for r in sim.get("runs", []):
-        x0 = "(" + ",".join(f"{v:.3g}" for v in r["x0"]) + ")"
-        V = num(r.get("V_x0"))
-        if r.get("bound_applies") and r.get("bound_holds") is False:
-            V = f"[bold red]{V} < J![/bold red]"
-        elif r.get("bound_applies"):
-            V = f"[green]{V}[/green]"
-        entered = ",".join(str(j + 1) for j in r.get("entered_sets", [])) or "out"
-        if entered != "out":
-            entered = f"[red]IN {entered}[/red]"
-        outcome = r["outcome"] if r["outcome"] == "ok" else f"[yellow]{r['outcome']}[/yellow]"
-        if r.get("optimality"):
-            outcome += f" ({r['optimality']})"
-        if r.get("qp_infeasible_steps"):
-            outcome += f" [red]QP infeasible x{r['qp_infeasible_steps']}[/red]"
-        t.add_row(x0, SHORT.get(r["controller"], r["controller"]), outcome, num(r.get("J")),
-                  num(r.get("J_over_J_opt")), num(r.get("J_over_J_filtered_LQR")), V, num(r.get("h_min"), 3),
-                  entered, num(r.get("intervention"), 3), num(r.get("final_distance"), 2))
-    return t
-
-
-def format_baselines(sim: dict[str, Any]) -> Any:
-    """A :class:`rich.table.Table` of the filtered nominals: the safe policy's cost ratio and their worst case."""
-    from rich import box
-    from rich.table import Table
-
-    def num(v: Any, digits: int = 4) -> str:
-        return "-" if v is None else f"{v:.{digits}g}"
-
-    t = Table(title="safe policy vs each nominal behind a CBF-QP filter: Js/J = J_safe / J_filtered, worst cases",
-              caption="; ".join(sim.get("notes", [])), box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
-    for col in ("filtered", "h", "Js/J med", "Js/J max", "J/J* max", "interv", "min h", "unsafe", "QP inf",
-                "failed"):
-        t.add_column(col, justify="left" if col in ("filtered", "h") else "right", overflow="fold",
-                     no_wrap=col in ("filtered", "h"))
-    for c, b in (sim.get("baselines") or {}).items():
-        bad = b.get("unsafe_entries") or b.get("qp_infeasible_steps")
-        t.add_row(SHORT.get(c, c), "iter 0" if b.get("barrier", "").startswith("h0") else "final",
-                  num(b.get("J_safe_over_J_median")), num(b.get("J_safe_over_J_max")), num(b.get("worst_J_over_J_opt")),
-                  num(b.get("max_intervention"), 3), num(b.get("min_h"), 2),
-                  f"[red]{b.get('unsafe_entries')}[/red]" if bad else str(b.get("unsafe_entries")),
-                  str(b.get("qp_infeasible_steps")), str(b.get("not_ok")))
-    return t
-
-
-def bound_warnings(sim: dict[str, Any]) -> list[str]:
-    """Loud messages for every violated certified bound J <= V(x0) (empty when all hold)."""
-    return [
-        f"CERTIFIED BOUND VIOLATED from x0 = {v['x0']}: J = {v['J']} > V(x0) = {v['V_x0']:.6g} "
-        f"(delta = 0, x0 in the safe set; outcome {v['outcome']}) - this is a bug"
-        for v in sim.get("bound_violations", [])
-    ]
+__all__ = ["LABELS", "ResultModel", "SimulationError", "model_from_result", "simulate_result"]

@@ -16,7 +16,8 @@ from safepi_cli.baselines import lqr_nominal
 from safepi_cli.errors import InputError
 from safepi_cli.poly import Poly
 from safepi_cli.result import poly_from_json, poly_to_json
-from safepi_cli.simulate import format_baselines, format_table, simulate_result
+from safepi_cli.simreport import format_baselines, format_table
+from safepi_cli.simulate import simulate_result
 
 ROOT = Path(__file__).resolve().parents[1]
 

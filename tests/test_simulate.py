@@ -12,7 +12,8 @@ import scipy.linalg
 
 from safepi_cli.poly import Poly
 from safepi_cli.result import SCHEMA, poly_to_json
-from safepi_cli.simulate import format_table, simulate_result
+from safepi_cli.simreport import format_table
+from safepi_cli.simulate import simulate_result
 
 ROOT = Path(__file__).resolve().parents[1]
 

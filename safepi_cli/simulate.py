@@ -529,7 +529,8 @@ def baseline_summary(runs: list[Run], model: ResultModel) -> dict[str, dict[str,
     """Per filtered nominal: the safe policy's cost ratio to it and its worst case over the initial states.
 
     ``J_safe_over_J_median`` / ``_max`` compare the safe policy with the filter run by run (runs where either
-    has no J are left out); ``worst_J_over_J_opt``, ``max_intervention``, ``min_h`` (of the filter's barrier),
+    has no J are left out); ``worst_J_over_J_opt``, ``max_intervention``, ``min_h`` (of the filter's barrier,
+    over the runs that start in its safe set: ``starts_outside`` counts the others, where nothing is claimed),
     ``unsafe_entries``, ``qp_infeasible_steps`` and ``not_ok`` (runs that diverged or failed) are its worst case.
     """
     safe = {r.x0_index: r for r in runs if r.controller == "safe"}
@@ -541,7 +542,9 @@ def baseline_summary(runs: list[Run], model: ResultModel) -> dict[str, dict[str,
         ratios = [safe[r.x0_index].J / r.J for r in rs
                   if r.x0_index in safe and safe[r.x0_index].J is not None and r.J]
         key = "h0_min" if c.endswith("0") or c == "cbf_qp" else "h_min"
-        hs = [getattr(r, key) for r in rs if getattr(r, key) is not None]
+        hb = model.h0 if key == "h0_min" else model.h
+        inside = [r for r in rs if hb is not None and float(hb.evaluate(np.array(r.x0))) >= 0]
+        hs = [getattr(r, key) for r in inside if getattr(r, key) is not None]
         out[c] = {
             "label": LABELS.get(c, c),
             "barrier": "h0, Z0 (iterate 0)" if key == "h0_min" else f"h, Z (final, iterate {model.final_index})",
@@ -550,6 +553,7 @@ def baseline_summary(runs: list[Run], model: ResultModel) -> dict[str, dict[str,
             "worst_J_over_J_opt": max((r.J_over_J_opt for r in rs if r.J_over_J_opt is not None), default=None),
             "max_intervention": max((r.intervention for r in rs if r.intervention is not None), default=None),
             "min_h": min(hs) if hs else None,
+            "starts_outside": len(rs) - len(inside),
             "unsafe_entries": sum(1 for r in rs if r.entered_unsafe),
             "qp_infeasible_steps": sum(r.qp_infeasible_steps or 0 for r in rs),
             "not_ok": sum(1 for r in rs if r.outcome != "ok"),

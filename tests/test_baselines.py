@@ -120,6 +120,9 @@ def test_filtered_lqr_avoids_the_obstacle_that_lqr_crosses(obstacle: tuple[dict[
         assert flt["outcome"] == "ok" and flt["J"] is not None and math.isfinite(flt["J"])
         assert not flt["entered_unsafe"] and flt["qp_infeasible_steps"] == 0
         assert h.evaluate(np.array(flt["x"])).min() >= -1e-7  # the exact final barrier along the stored path
+        # u0 behind its own (h0, Z0) is exactly C4 of iterate 0: the filter never acts
+        assert by[("cbf_qp", i)]["intervention"] == pytest.approx(0.0, abs=1e-12)
+        assert by[("cbf_qp", i)]["J"] == pytest.approx(by[("initial", i)]["J"], rel=1e-9)
     # the same on a 10x finer output grid (no dip below 0 between the stored points)
     fine = copy.deepcopy(data)
     fine["problem"]["simulate"]["steps"] = 4000

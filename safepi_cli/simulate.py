@@ -120,6 +120,7 @@ class Run:
     J_over_J_filtered_LQR: float | None = None  # noqa: N815 - the name of the summary column
     intervention: float | None = None
     filter_min_residual: float | None = None
+    filter_deficit: float | None = None  # int max(0, -(a + b u)) dt: > 0 iff the QP was infeasible somewhere
     qp_infeasible_steps: int | None = None
     optimality: str | None = None
     path_min_margin: float | None = None
@@ -130,7 +131,7 @@ class Run:
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
         for k in ("J", "J_over_J_opt", "V_x0", "h_min", "h0_min", "final_distance", "J_over_J_filtered_LQR",
-                  "intervention", "filter_min_residual", "path_min_margin", "J_replay", "replay_defect"):
+                  "intervention", "filter_min_residual", "filter_deficit", "path_min_margin", "J_replay", "replay_defect"):
             d[k] = _clean(d[k])
         d["unsafe_min"] = [_clean(v) for v in self.unsafe_min]
         d["x"] = [[_clean(v) for v in row] for row in self.x]
@@ -346,10 +347,13 @@ def _build_loop(model: ResultModel, law: Law, x: Any, grid: np.ndarray, bound: f
         interv = ca.mtimes([du.T, ca.DM(model.R), du])
     else:
         interv = ca.SX(0)
-    c = ca.SX.sym("c", 2)
+    # the filter's deficit max(0, -(a + b u)), integrated: positive iff the QP was infeasible on a set of
+    # positive measure of the run (seen at every internal CVODES step, not only at the output grid)
+    deficit = ca.fmax(0, -law.filt.residual) if law.filt is not None else ca.SX(0)
+    c = ca.SX.sym("c", 3)
     # freeze the state at |x| = bound: a finite-time blow-up becomes a recorded outcome, not a crash
     running = ca.sumsqr(x) <= bound**2
-    ode = ca.if_else(running, ca.vertcat(rhs, cost, interv), ca.SX.zeros(model.n + 2, 1))
+    ode = ca.if_else(running, ca.vertcat(rhs, cost, interv, deficit), ca.SX.zeros(model.n + 3, 1))
     dae = {"x": ca.vertcat(x, c), "ode": ode}
     opts = {"reltol": 1e-10, "abstol": 1e-10, "max_num_steps": 20000, "disable_internal_warnings": True}
     full = ca.integrator(f"loop_{law.id}", "cvodes", dae, 0.0, grid[1:], opts)
@@ -363,8 +367,8 @@ def _build_loop(model: ResultModel, law: Law, x: Any, grid: np.ndarray, bound: f
 
 
 def _integrate(loop: _Loop, x0: np.ndarray, nsteps: int) -> tuple[np.ndarray, np.ndarray, str, str]:
-    """Integrate from x0: (states (K, n), accumulated (cost, intervention) (K, 2), outcome, message)."""
-    z0 = np.concatenate([x0, [0.0, 0.0]])
+    """Integrate from x0: (states (K, n), accumulated (cost, intervention, deficit) (K, 3), outcome, message)."""
+    z0 = np.concatenate([x0, [0.0, 0.0, 0.0]])
     try:
         Z = np.array(loop.full(x0=z0)["xf"]).T
         Z = np.vstack([z0, Z])
@@ -380,7 +384,7 @@ def _integrate(loop: _Loop, x0: np.ndarray, nsteps: int) -> tuple[np.ndarray, np
                 msg = f"CVODES failed at step {k + 1} of {nsteps}"
                 break
         Z = np.array(rows)
-    return Z[:, :-2], Z[:, -2:], outcome, msg
+    return Z[:, :-3], Z[:, -3:], outcome, msg
 
 
 # --------------------------------------------------------------------------- metrics
@@ -437,6 +441,7 @@ def _feedback_runs(model: ResultModel, st: SimSettings, X0: np.ndarray, grid: np
                 U = U.T.reshape(Xg.shape[0], -1)
                 if law.filt is not None:
                     run.intervention = _clean(acc[good][-1, 1]) if run.outcome == "ok" else None
+                    run.filter_deficit = _clean(acc[good][-1, 2])
                     run.filter_min_residual = float(res.min())
                     run.qp_infeasible_steps = int(np.sum(feas.reshape(-1) < 0.5))
                 if run.outcome == "ok":

@@ -180,6 +180,7 @@ def test_filter_with_final_barrier_is_feasible_from_sampled_safe_states(
         assert r["outcome"] == "ok" and X.shape[0] == 601
         assert c4.evaluate(X).min() >= -1e-9  # a feasible point of the QP at every step
         assert r["qp_infeasible_steps"] == 0 and r["filter_min_residual"] >= -1e-7
+        assert r["filter_deficit"] <= 1e-12  # nowhere along the run (rounding only), at any internal CVODES step
         assert h.evaluate(X).min() >= -1e-7 and not r["entered_unsafe"]
 
 
@@ -259,7 +260,8 @@ def test_bounded_filter_reports_infeasibility_outside_the_controlled_invariant_s
             con.print(format_table(sim))
             assert "QP infeasible" in con.export_text()
     assert by[0.9]["qp_infeasible_steps"] == 0 and not by[0.9]["entered_unsafe"]
-    assert by[1.2]["qp_infeasible_steps"] > 0 and by[1.2]["entered_unsafe"]
+    assert by[1.2]["qp_infeasible_steps"] > 0 and by[1.2]["entered_unsafe"] and by[1.2]["filter_deficit"] > 0
+    assert by[0.9]["filter_deficit"] <= 1e-12
     X = np.array(by[1.2]["x"])[:, 0]
     t = np.linspace(0, 4.0, 401)[: X.size]
     k = int(np.argmax(X > 1.5))  # x' = x - 1 under full braking until the filter gives up: x = 1 + 0.2 e^t

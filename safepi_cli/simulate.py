@@ -536,7 +536,7 @@ def baseline_summary(runs: list[Run], model: ResultModel) -> dict[str, dict[str,
     ``J_safe_over_J_median`` / ``_max`` compare the safe policy with the filter run by run (runs where either
     has no J are left out); ``worst_J_over_J_opt``, ``max_intervention``, ``min_h`` (of the filter's barrier,
     over the runs that start in its safe set: ``starts_outside`` counts the others, where nothing is claimed),
-    ``unsafe_entries``, ``qp_infeasible_steps`` and ``not_ok`` (runs that diverged or failed) are its worst case.
+    ``unsafe_entries``, ``qp_infeasible_steps`` (grid points), ``max_qp_deficit`` (integrated) and ``not_ok`` (runs that diverged or failed) are its worst case.
     """
     safe = {r.x0_index: r for r in runs if r.controller == "safe"}
     out: dict[str, dict[str, Any]] = {}
@@ -561,6 +561,7 @@ def baseline_summary(runs: list[Run], model: ResultModel) -> dict[str, dict[str,
             "starts_outside": len(rs) - len(inside),
             "unsafe_entries": sum(1 for r in rs if r.entered_unsafe),
             "qp_infeasible_steps": sum(r.qp_infeasible_steps or 0 for r in rs),
+            "max_qp_deficit": max((r.filter_deficit for r in rs if r.filter_deficit is not None), default=None),
             "not_ok": sum(1 for r in rs if r.outcome != "ok"),
         }
     return out

@@ -391,8 +391,8 @@ def _trajectory_stats(loop: Any, X0: np.ndarray, hooks: list[Any]) -> tuple[np.n
     mins = np.full((len(hooks), N), np.inf)
     argmin = [np.zeros((N, X0.shape[1])) for _ in hooks]
     for i, x0 in enumerate(X0):
-        X, cost, outcome, _ = integrate(loop, x0)
-        J[i], escaped[i] = cost[-1], outcome != "ok"
+        X, acc, outcome, _ = integrate(loop, x0)
+        J[i], escaped[i] = acc[-1, 0], outcome != "ok"
         for k, h in enumerate(hooks):
             vals = h(X)
             t = int(np.argmin(vals))

@@ -1,8 +1,9 @@
 """The closed-loop integrator: CasADi CVODES (adaptive BDF, so stiff closed loops are integrated correctly).
 
-One loop ``x' = F(x)`` with a running cost ``c' = r(x)`` is built once as a CasADi integrator over a time grid
-and evaluated from one or many initial states. The state is frozen where ``|x| > bound``: a finite-time
-blow-up becomes a recorded outcome ("escaped"), not a crash or an overflow.
+One loop ``x' = F(x)`` with accumulated quantities ``c_k' = r_k(x)`` (a running cost, a filter's intervention)
+is built once as a CasADi integrator over a time grid and evaluated from one or many initial states. The state
+is frozen where ``|x| > bound``: a finite-time blow-up becomes a recorded outcome ("diverged"), not a crash or
+an overflow. Used by the simulation (:mod:`safepi_cli.simulate`) and the falsifier (:mod:`safepi_cli.falsify`).
 """
 
 from __future__ import annotations
@@ -25,28 +26,29 @@ class Loop:
     full: Any
     step: Any
     n: int
+    k: int  # accumulated quantities
     grid: np.ndarray
     bound: float
 
 
-def build_loop(name: str, x: Any, rhs: Any, cost: Any, grid: np.ndarray, bound: float,
+def build_loop(name: str, x: Any, rhs: Any, accumulate: list[Any], grid: np.ndarray, bound: float,
                tol: float = DEFAULT_TOL) -> Loop:
-    """A CVODES integrator of ``x' = rhs(x)``, ``c' = cost(x)`` with outputs at ``grid[1:]``.
+    """A CVODES integrator of ``x' = rhs(x)``, ``c_k' = accumulate[k](x)`` with outputs at ``grid[1:]``.
 
-    ``x`` is a CasADi SX symbol (n x 1), ``rhs`` and ``cost`` CasADi expressions in it.
+    ``x`` is a CasADi SX symbol (n x 1), ``rhs`` and each accumulated rate CasADi expressions in it.
     """
     import casadi as ca
 
-    n = int(x.shape[0])
-    c = ca.SX.sym("c")
+    n, k = int(x.shape[0]), len(accumulate)
+    c = ca.SX.sym("c", k)
     running = ca.sumsqr(x) <= bound**2
-    ode = ca.if_else(running, ca.vertcat(rhs, cost), ca.SX.zeros(n + 1, 1))
+    ode = ca.if_else(running, ca.vertcat(rhs, *accumulate), ca.SX.zeros(n + k, 1))
     dae = {"x": ca.vertcat(x, c), "ode": ode}
-    opts = {"reltol": tol, "abstol": tol, "max_num_steps": 50000, "disable_internal_warnings": True}
+    opts = {"reltol": tol, "abstol": tol, "max_num_steps": 20000, "disable_internal_warnings": True}
     grid = np.asarray(grid, dtype=float)
     full = ca.integrator(f"loop_{name}", "cvodes", dae, 0.0, grid[1:], opts)
     step = ca.integrator(f"step_{name}", "cvodes", dae, 0.0, [grid[1] - grid[0]], opts)
-    return Loop(name, full, step, n, grid, bound)
+    return Loop(name, full, step, n, k, grid, bound)
 
 
 def poly_loop(name: str, F: list[Poly], cost: Poly | None, grid: np.ndarray, bound: float,
@@ -58,16 +60,16 @@ def poly_loop(name: str, F: list[Poly], cost: Poly | None, grid: np.ndarray, bou
     x = ca.SX.sym("x", n)
     rhs = ca.vertcat(*[(p.to_float() if p.is_exact else p).to_casadi(x) for p in F])
     c = (cost.to_float() if cost.is_exact else cost).to_casadi(x) if cost is not None else ca.SX(0)
-    return build_loop(name, x, rhs, c, grid, bound, tol)
+    return build_loop(name, x, rhs, [c], grid, bound, tol)
 
 
 def integrate(loop: Loop, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, str, str]:
-    """Integrate from x0: (states (K, n), accumulated cost (K,), outcome, message) on the loop's grid.
+    """Integrate from x0: (states (K, n), accumulated (K, k), outcome, message) on the loop's grid.
 
     Outcomes: ``ok``, ``diverged`` (left ``|x| <= bound``), ``integrator_failed`` (the trajectory is kept up to
     the failure).
     """
-    z0 = np.concatenate([np.asarray(x0, dtype=float), [0.0]])
+    z0 = np.concatenate([np.asarray(x0, dtype=float), np.zeros(loop.k)])
     nsteps = loop.grid.shape[0] - 1
     try:
         Z = np.vstack([z0, np.array(loop.full(x0=z0)["xf"]).T])
@@ -82,12 +84,7 @@ def integrate(loop: Loop, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, str, 
                 msg = f"CVODES failed at step {k + 1} of {nsteps}"
                 break
         Z = np.array(rows)
-    X = Z[:, :-1]
+    X = Z[:, :loop.n]
     if outcome == "ok" and np.linalg.norm(X[-1]) >= loop.bound * (1 - 1e-9):
         outcome, msg = "diverged", f"left |x| <= {loop.bound:g}"
-    return X, Z[:, -1], outcome, msg
-
-
-def integrate_many(loop: Loop, X0: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, str, str]]:
-    """:func:`integrate` from every row of X0."""
-    return [integrate(loop, x0) for x0 in np.atleast_2d(X0)]
+    return X, Z[:, loop.n:], outcome, msg

@@ -138,7 +138,7 @@ def problem_schema() -> dict[str, Any]:
         "options": {"anyOf": [_options(), {"type": "null"}]},
         "simulate": {"anyOf": [_closed({
             "horizon": number, "initial_states": matrix, "samples": {"type": "integer"}, "alpha": number,
-            "steps": {"type": "integer"},
+            "steps": {"type": "integer"}, "nominal": {"type": "object", "additionalProperties": _expr()},
         }, spec.SIMULATE_KEYS, bounds=spec.SIMULATE_BOUNDS), {"type": "null"}]},
         "plot": {"anyOf": [_closed({
             "axes": {"type": "array", "items": {"type": "string"}, "minItems": 2, "maxItems": 2},

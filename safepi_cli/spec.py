@@ -74,7 +74,7 @@ DEGREE_MINIMA = {"value": 2, "barrier": 1}
 COST_KEYS = {"q", "R"}
 PLOT_KEYS = {"axes", "fix"}
 CLAIM_KEYS = {"policy", "barrier", "value"}
-SIMULATE_KEYS = {"horizon", "initial_states", "samples", "alpha", "steps"}
+SIMULATE_KEYS = {"horizon", "initial_states", "samples", "alpha", "steps", "nominal"}
 NAME_PATTERN = _FILE_NAME.pattern
 IDENTIFIER_PATTERN = _NAME.pattern
 
@@ -347,7 +347,7 @@ def parse_problem(
     opts_raw = dict(data.get("options", {}) or {})
     opts_raw.update(overrides or {})
     options = P.options(opts_raw)
-    simulate = P.simulate(data.get("simulate", {}) or {}, n)
+    simulate = P.simulate(data.get("simulate", {}) or {}, n, tuple(states), tuple(inputs))
     plot = data.get("plot", {}) or {}
     if not isinstance(plot, dict):
         raise P.err("plot", "must be a mapping {axes: [xi, xj], fix: {...}}")
@@ -522,11 +522,18 @@ class _Ctx:
         if not within(v, bounds):
             raise self.err(path, f"must be {bounds_text(bounds)} (a documented limit){why}, got {v!r}")
 
-    def simulate(self, d: Any, n: int) -> dict[str, Any]:
+    def simulate(self, d: Any, n: int, states: tuple[str, ...] = (), inputs: tuple[str, ...] = ()) -> dict[str, Any]:
         if not isinstance(d, dict):
             raise self.err("simulate", "must be a mapping")
         self.keys(d, "simulate", SIMULATE_KEYS)
         out = dict(d)
+        if "nominal" in d:  # a nominal controller {input: EXPR} compared behind the CBF-QP filter
+            nom = d["nominal"]
+            if not isinstance(nom, dict) or set(map(str, nom)) != set(inputs):
+                raise self.err("simulate.nominal", f"must map each input {list(inputs)} to an expression")
+            out["nominal"] = {str(u): str(nom[u]) for u in inputs}
+            for u in inputs:
+                self.poly(out["nominal"][u], states, f"simulate.nominal.{u}")
         for k, b in SIMULATE_BOUNDS.items():
             if k in d:
                 self.bounded(d[k], b, f"simulate.{k}")

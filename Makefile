@@ -24,6 +24,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/sos_layer.py
 	$(BIN)/python benchmarks/corpus.py
+	$(BIN)/python benchmarks/exact_psd.py
 	$(BIN)/python benchmarks/simulate.py
 
 lint: $(STAMP)

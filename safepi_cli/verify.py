@@ -32,7 +32,8 @@ from .poly import Poly
 from .result import ProblemData, poly_from_json, problem_data
 from .sos import GramRecord, gram_poly
 
-EXACT_LIMIT = 60  # Gram blocks up to this size are checked in exact rational arithmetic
+EXACT_LIMIT = 250  # Gram blocks up to this size are checked in exact rational arithmetic
+FRACTION_LIMIT = 60  # without python-flint, the pure-Python LDL' handles blocks up to this size
 TIERS = ("exact", "rigorous", "numeric", "failed")
 
 
@@ -126,6 +127,42 @@ def ldl_min_pivot(A: list[list[Fraction]]) -> tuple[bool, Fraction]:
     return True, (min_piv if min_piv is not None else Fraction(0))
 
 
+def charpoly_psd(A: list[list[Fraction]]) -> bool | None:
+    """Exact PSD test of a symmetric rational matrix by the signs of its characteristic polynomial.
+
+    The eigenvalues of a symmetric matrix are real, so ``det(tI - A) = sum_i c_i t^(k-i)`` has all of them
+    ``>= 0`` iff ``(-1)^i c_i >= 0`` for every i (for ``t < 0`` every term then has the sign of ``(-1)^k``, so
+    there is no negative root; conversely the ``c_i`` are signed elementary symmetric functions of the
+    eigenvalues). Singular PSD matrices (certificates on a face of the cone) pass, as they must. The
+    characteristic polynomial is computed exactly by FLINT (multimodular, fraction-free). Returns None when
+    python-flint is not installed.
+    """
+    try:
+        import flint
+    except ImportError:  # pragma: no cover - a dependency; the Fraction LDL' is the fallback
+        return None
+    M = flint.fmpq_mat([[flint.fmpq(v.numerator, v.denominator) for v in row] for row in A])
+    c = M.charpoly().coeffs()  # ascending: c[j] is the coefficient of t^j
+    k = len(A)
+    return all((c[k - i] if (i % 2 == 0) else -c[k - i]) >= 0 for i in range(k + 1))
+
+
+def exact_psd(A: list[list[Fraction]]) -> tuple[bool, float] | None:
+    """Exact PSD test: (psd, informative margin), by FLINT when present, else rational LDL' up to FRACTION_LIMIT.
+
+    The margin is the smallest LDL' pivot (Fraction path) or the smallest eigenvalue in floating point
+    (FLINT path); the verdict is exact either way. None when the block is too large for the available path.
+    """
+    ok = charpoly_psd(A)
+    if ok is not None:
+        lam = float(np.linalg.eigvalsh(np.array([[float(v) for v in row] for row in A])).min()) if A else 0.0
+        return ok, (max(lam, 0.0) if ok else min(lam, 0.0))
+    if len(A) > FRACTION_LIMIT:
+        return None
+    ok, piv = ldl_min_pivot(A)
+    return ok, float(piv)
+
+
 def rigorous_psd(A: np.ndarray) -> tuple[bool, float]:
     """Floating-point proof of positive definiteness: Cholesky of ``A - c I`` with a rounding margin.
 
@@ -194,11 +231,12 @@ def prove_gram(p: Poly | None, basis: np.ndarray, gram: Any, tier: str = "exact"
         Q, why = project_gram(p, basis, Q)
         if Q is None:
             return TermProof("failed", 0.0, why)
-    if k <= EXACT_LIMIT and tier == "exact":
-        ok, piv = ldl_min_pivot(Q)
+    verdict = exact_psd(Q) if k <= EXACT_LIMIT and tier == "exact" else None
+    if verdict is not None:
+        ok, margin = verdict
         if ok:
-            return TermProof("exact", float(piv))
-        return TermProof("failed", float(piv), f"not PSD after exact projection (pivot {float(piv):.3g})")
+            return TermProof("exact", margin)
+        return TermProof("failed", margin, f"not PSD after exact projection (smallest eigenvalue about {margin:.3g})")
     A = np.array([[float(v) for v in row] for row in Q])
     ok, margin = rigorous_psd(A)
     if ok:

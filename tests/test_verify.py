@@ -341,3 +341,25 @@ def test_stored_certified_polynomial_is_not_trusted(example1: tuple[Path, dict],
     assert c2["polynomial"]["coefficients"]  # written by solve
     c2["polynomial"] = {"monomials": [[0, 0]], "coefficients": [-1.0]}
     assert _failed(_write(tmp_path, d)) == set()
+
+
+def test_flint_psd_test_agrees_with_the_rational_ldl() -> None:
+    """Random rational symmetric matrices, PSD (full rank and singular, i.e. on a face) and indefinite."""
+    from safepi_cli.verify import charpoly_psd, ldl_min_pivot
+
+    rng = np.random.default_rng(7)
+    seen = {True: 0, False: 0}
+    for trial in range(60):
+        k = int(rng.integers(1, 9))
+        r = int(rng.integers(0, k + 1))
+        B = rng.integers(-4, 5, size=(k, r))
+        A = [[Fraction(int(v), 3) for v in row] for row in (B @ B.T)]  # PSD of rank <= r, exactly
+        if trial % 3 == 0:  # make it indefinite by a tiny exact negative shift in one direction
+            A[0][0] -= Fraction(1, 10**9)
+        ok_ldl, _ = ldl_min_pivot(A)
+        assert charpoly_psd(A) is ok_ldl
+        seen[ok_ldl] += 1
+    assert seen[True] > 10 and seen[False] > 10
+    # a known PSD matrix on a face: [[1, 1], [1, 1]] (eigenvalues 0 and 2), and a known indefinite one
+    assert charpoly_psd([[Fraction(1), Fraction(1)], [Fraction(1), Fraction(1)]]) is True
+    assert charpoly_psd([[Fraction(1), Fraction(2)], [Fraction(2), Fraction(1)]]) is False

@@ -87,13 +87,17 @@ def _locate(stored: dict[str, Any], result_path: Path | None, problem_path: Path
 def check_source(data: dict[str, Any], result_path: Path | None = None,
                  problem_path: Path | None = None) -> Binding:
     """Bind the stored problem to its YAML: sha256, then a field-by-field comparison with a fresh parse."""
-    from .spec import load_problem, problem_from_text
+    from .spec import MAX_FILE_BYTES, load_problem, problem_from_text
 
     out = Binding()
     stored = data["problem"]
     sha = stored.get("sha256")
     path = _locate(stored, result_path, problem_path)
     stem = Path(str(stored.get("file") or "problem")).stem
+    if path is not None and path.stat().st_size > MAX_FILE_BYTES:
+        out.checks.append(_check("source", "", f"{path} ({path.stat().st_size} bytes) is larger than any problem file "
+                                 f"({MAX_FILE_BYTES} bytes): not the problem this result was solved from"))
+        return out
     if path is not None:
         raw = path.read_bytes()
         got = hashlib.sha256(raw).hexdigest()

@@ -1,0 +1,249 @@
+"""Barrier step B(u) of Algorithm 1: Z step (fix h), h step (fix Z, u), the initial barrier and its enlargement."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .certificate import CertRecord
+from .errors import InfeasibleError
+from .formulation import H_COEF_BOUND, StepContext, _clean, _even_floor, _mons, _Step, robust
+from .poly import Poly, linear_part
+from .safe_set import quadratic_part, safe_set_size
+from .sos import AffinePoly, LinForm
+
+
+class BarrierStep(StepContext):
+    """B(u): certificates C4, C5, C6 for a fixed policy (and the Z/h alternation the improvement reuses)."""
+
+    # ------------------------------------------------------------ barrier: Z step (fix h)
+    @robust
+    def z_step(self, h: Poly, F: list[Poly], g_free: bool = False, up: list[Poly] | None = None) -> _Step:
+        """Fix h; find Z (and, for improvement step 2.1, u_safe minimizing int ||u_safe||_R^2) s.t. C4."""
+        P, B = self.P, self.B
+        prog = self.B.program()
+        zdeg = B.z_degree(h.degree(), F if not g_free else self._F_with_safe_degree(F))
+        Z = prog.new_poly(_mons(self.n, 0, zdeg), "Z")
+        expr = B.c4_expr(h, F, Z)
+        us_aff: list[AffinePoly] = []
+        if g_free:
+            grad = h.gradient()
+            for j in range(P.m):
+                us = prog.new_poly(_mons(self.n, 1, self.deg.safe_input), f"u_safe_{j}")
+                us_aff.append(us)
+                lg = Poly.zero(self.names)
+                for i in range(self.n):
+                    if P.g[i][j].nterms and grad[i].nterms:
+                        lg = lg + grad[i] * P.g[i][j]
+                if lg.nterms:
+                    expr = expr + us * lg
+            # objective: int_Omega u_safe' R u_safe = c' (R kron M) c with moment matrix M
+            mons = us_aff[0].exps if us_aff else np.zeros((0, self.n), dtype=np.int64)
+            M = self.moments((mons[:, None, :] + mons[None, :, :]).reshape(-1, self.n)).reshape(len(mons), len(mons))
+            W = np.kron(P.R, M)
+            W = 0.5 * (W + W.T)
+            L = np.linalg.cholesky(W + 1e-14 * np.trace(W) * np.eye(W.shape[0]))
+            prog.minimize(squares=[L.T @ LinForm.stack([prog.coef(u) for u in us_aff])])
+        prog.add_sos(expr, "C4", B.margin(expr))
+        res = B.solve(prog)
+        if not res.ok:
+            return _Step(False, res.status, result=res)
+        Zp = _clean(res.value(Z))
+        values: dict[str, Any] = {"Z": Zp}
+        if g_free:
+            values["u_safe"] = [_clean(res.value(u)) for u in us_aff]
+            values["intervention"] = float(res.objective or 0.0)
+        return _Step(True, res.status, values=values, result=res)
+
+    def _F_with_safe_degree(self, F: list[Poly]) -> list[Poly]:
+        # the degree of g u_safe enters the Z degree
+        gdeg = max((self.P.g[i][j].degree() for i in range(self.n) for j in range(self.P.m)), default=0)
+        d = max(max(p.degree() for p in F), gdeg + self.deg.safe_input)
+        return [Poly(self.names, np.array([[d] + [0] * (self.n - 1)]), np.ones(1))]
+
+    # ------------------------------------------------------------ barrier: h step (fix Z, u)
+    @robust
+    def h_step(self, F: list[Poly], Z: Poly, h_prev: Poly | None, u_desc: str, contain: bool = True) -> _Step:
+        """Fix u and Z; find h with h(0) = 1 enlarging {h >= 0} subject to C4, C5 (and C6 when ``contain``)."""
+        B = self.B
+        dh = self.deg.barrier
+        prog = self.B.program()
+        h = prog.new_poly(_mons(self.n, 0, dh), "h")
+        hv = prog.coef(h)
+        prog.add_eq(hv[0] - 1.0)  # h(0) = 1; graded order: the constant monomial comes first
+        expr = B.c4_expr(h, F, Z)
+        prog.add_sos(expr, "C4", B.margin(expr))
+        c5 = B.avoidance(prog, h, dh)
+        c6 = B.containment(prog, h, dh) if contain else None
+        if dh == 2:
+            # majorize-minimize log det of P = -Hess/2: minimize tr(P_prev^{-1} P) with P >= small I
+            idx = {tuple(e): k for k, e in enumerate(h.exps.tolist())}
+            Pm = []
+            for i in range(self.n):
+                row = []
+                for j in range(self.n):
+                    e = [0] * self.n
+                    e[i] += 1
+                    e[j] += 1
+                    k = idx[tuple(e)]
+                    row.append(-hv[k] if i == j else -0.5 * hv[k])
+                Pm.append(row)
+            if h_prev is not None and h_prev.degree() == 2:
+                H0, _, _ = quadratic_part(h_prev)
+                P0 = -H0
+                if np.linalg.eigvalsh(P0).min() <= 1e-9:
+                    P0 = np.eye(self.n)
+            else:
+                P0 = np.eye(self.n)
+            W = np.linalg.inv(P0)
+            W = 0.5 * (W + W.T)
+            floor = 1e-6 * float(np.trace(P0)) / self.n
+            prog.add_psd([[Pm[i][j] - (floor if i == j else 0.0) for j in range(self.n)] for i in range(self.n)])
+            prog.minimize(sum((Pm[i][j] * W[j, i] for i in range(self.n) for j in range(self.n)), Pm[0][0] * 0.0))
+        else:
+            # maximize the mean of h over the domain, with the coefficients bounded (h(0) = 1 fixes
+            # the scale): without a bound the optimum runs off to infinity and the solve degrades
+            w = self.moments(h.exps)
+            prog.add_le(hv - H_COEF_BOUND)
+            prog.add_le(-hv - H_COEF_BOUND)
+            prog.minimize(-(w @ hv) / float(np.prod([b - a for a, b in self.P.domain])))
+        res = B.solve(prog)
+        if not res.ok:
+            return _Step(False, res.status, result=res)
+        hp = _clean(res.value(h))
+        recs = [B.record("C4", "C4", f"{{h >= 0}} is forward invariant under {u_desc}", res, "C4", {}, {"Z": Z})]
+        recs += B.barrier_records(res, c5, c6, Z, u_desc)
+        return _Step(True, res.status, recs, {"h": hp}, res)
+
+    def c4_record(self, step: _Step, u_desc: str) -> CertRecord:
+        return self.B.record("C4", "C4", f"{{h >= 0}} is forward invariant under {u_desc}", step.result, "C4", {},
+                             {"Z": step.values["Z"]})
+
+    @robust
+    def fixed_barrier_records(self, h: Poly) -> _Step:
+        """C5/C6 for a fixed h (used when the last accepted pair came from a Z step)."""
+        prog = self.B.program()
+        c5 = self.B.avoidance(prog, h, h.degree())
+        c6 = self.B.containment(prog, h, h.degree())
+        if not c5 and c6 is None:
+            return _Step(True, "optimal")
+        res = self.B.solve(prog)
+        if not res.ok:
+            return _Step(False, res.status, result=res)
+        return _Step(True, res.status, self.B.barrier_records(res, c5, c6, Poly.zero(self.names), ""), result=res)
+
+    # ------------------------------------------------------------ initial barrier
+    def initial_barrier_guess(self, F: list[Poly]) -> list[Poly]:
+        """Candidate h0: sublevel sets of the linearization's Lyapunov function that avoid the unsafe sets."""
+        A = linear_part(F)
+        from scipy.linalg import solve_continuous_lyapunov
+
+        cands: list[Poly] = []
+        if np.linalg.eigvals(A).real.max() >= 0:
+            return cands
+        Pl = solve_continuous_lyapunov(A.T, -np.eye(self.n))
+        Pl = 0.5 * (Pl + Pl.T)
+        W = Poly.zero(self.names)
+        for i in range(self.n):
+            for j in range(self.n):
+                e = [0] * self.n
+                e[i] += 1
+                e[j] += 1
+                W = W + Poly(self.names, np.array([e]), np.array([Pl[i, j]]))
+        # largest level c with W >= c on every unsafe set (one SOS program)
+        prog = self.B.program()
+        c = prog.new_scalar("c", nonneg=True)
+        for jset, S in enumerate(self.P.unsafe):
+            expr = AffinePoly.from_poly(W) - c
+            for k, pk in enumerate(S.polys):
+                sk = self.B.sos_mult(prog, _even_floor(2 - pk.degree()), f"s{jset}_{k}")
+                expr = expr - sk * pk
+            prog.add_sos(expr, f"lvl{jset}")
+        cv = prog.coef(c)
+        prog.add_le(cv - 1e6)
+        prog.minimize(-cv)
+        res = self.B.solve(prog)
+        if not res.ok:
+            return cands
+        cmax = res.scalar(c)
+        if cmax <= 0:
+            return cands
+        level = 0.9 * cmax
+        for _ in range(self.o.barrier_rounds + 2):
+            cands.append(Poly.constant(self.names, 1.0) - W / level)
+            level *= 0.35
+        return cands
+
+    def barrier(self, F: list[Poly], u_desc: str) -> tuple[list[tuple[Poly, Poly, list[CertRecord]]], list[str]]:
+        """Barrier search B(u) for a fixed policy.
+
+        Starts from a sublevel set of the linearization's Lyapunov function (Z from a Z step), or,
+        when none is certified, from Prajna's convex form (Z = 0: dh/dt >= 0 everywhere), then
+        enlarges the set by alternating h steps and Z steps.  Returns the certified
+        ``(h, Z, certificates)`` of every round, smallest set first, and notes: the caller takes the
+        largest set on which the evaluation holds with delta = 0.
+        """
+        notes: list[str] = []
+        out: list[tuple[Poly, Poly, list[CertRecord]]] = []
+        h: Poly | None = None
+        Z: Poly | None = None
+        z_start: _Step | None = None
+        for cand in self.initial_barrier_guess(F):
+            z_start = self.z_step(cand, F)
+            if z_start.ok:
+                h, Z = cand, z_start.values["Z"]
+                break
+        if h is not None and z_start is not None:
+            fb = self.fixed_barrier_records(h)
+            if fb.ok:
+                out.append((h, Z, [self.c4_record(z_start, u_desc)] + fb.records))
+            elif self.P.initial_set is not None:
+                h, Z = self.grow_to_contain(F, h, Z, u_desc)
+            hs = self.h_step(F, Z, h, u_desc)
+            if hs.ok:
+                h = hs.values["h"]
+                out.append((h, Z, hs.records))
+        if not out:
+            Z = Poly.zero(self.names)
+            hs = self.h_step(F, Z, None, u_desc)
+            if not hs.ok:
+                raise InfeasibleError(
+                    f"no barrier certificate for {u_desc} at degree {self.deg.barrier}: neither a Lyapunov sublevel "
+                    f"set nor the global form (Z = 0) satisfies C4/C5/C6 ({hs.status})",
+                    condition="C4/C5/C6", suggestion="raise degrees.barrier, or start from a more conservative policy",
+                )
+            notes.append("initial barrier from the global form (Z = 0: dh/dt >= 0 everywhere)")
+            h = hs.values["h"]
+            out.append((h, Z, hs.records))
+        # enlarge: alternate Z step (fix h) and h step (fix Z)
+        area = safe_set_size(h, self.P) or 0.0
+        for _ in range(self.o.barrier_rounds):
+            zs = self.z_step(h, F)
+            if not zs.ok:
+                break
+            hs = self.h_step(F, zs.values["Z"], h, u_desc)
+            if not hs.ok:
+                break
+            area_new = safe_set_size(hs.values["h"], self.P) or 0.0
+            if area_new <= area * (1 + 1e-2):
+                break
+            h, Z, area = hs.values["h"], zs.values["Z"], area_new
+            out.append((h, Z, hs.records))
+        return out, notes
+
+    def grow_to_contain(self, F: list[Poly], h: Poly, Z: Poly, u_desc: str) -> tuple[Poly, Poly]:
+        """Enlarge an invariant set that avoids the unsafe sets (C4, C5 only) until it can hold X0."""
+        for _ in range(self.o.barrier_rounds):
+            hs = self.h_step(F, Z, h, u_desc, contain=False)
+            if not hs.ok:
+                break
+            h = hs.values["h"]
+            if self.fixed_barrier_records(h).ok:
+                break
+            zs = self.z_step(h, F)
+            if not zs.ok:
+                break
+            Z = zs.values["Z"]
+        return h, Z
+

@@ -1,0 +1,294 @@
+"""Formulation shared by the steps of Algorithm 1: the SOS-program builder, the step record and the retry policy.
+
+:class:`_Builder` formulates the pieces every step uses (margins, multipliers, C4/C5/C6 expressions);
+:func:`robust` re-solves a step when its answer would not survive exact verification;
+:class:`StepContext` is the state the step modules (barrier, evaluation, improvement) share.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .certificate import CertRecord, generators
+from .poly import Poly, lie_derivative, moment_vector, monomials_of_degree, quadratic_form
+from .sos import AffinePoly, SOSProgram, SOSResult
+from .spec import Problem
+
+
+@dataclass
+class _Step:
+    """A solved sub-problem: its records, values and timing."""
+
+    ok: bool
+    status: str
+    records: list[CertRecord] = field(default_factory=list)
+    values: dict[str, Any] = field(default_factory=dict)
+    result: SOSResult | None = None
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def _mons(n: int, lo: int, hi: int) -> np.ndarray:
+    return monomials_of_degree(n, lo, hi)
+
+
+def _sq_norm(names: tuple[str, ...], weights: tuple[float, ...] | None = None) -> Poly:
+    """``sum_i w_i x_i^2`` (w = 1 by default)."""
+    exps = 2 * np.eye(len(names), dtype=np.int64)
+    return Poly(names, exps, np.ones(len(names)) if weights is None else np.array(weights, dtype=float))
+
+
+def _even_floor(d: int) -> int:
+    return max(0, 2 * (d // 2))
+
+
+def _half_basis(n: int, deg: int, vanish: bool = False) -> np.ndarray:
+    """Gram basis for an SOS multiplier of (even) degree ``deg`` (without the constant when it must vanish at 0)."""
+    return _mons(n, 1 if vanish and deg >= 2 else 0, deg // 2)
+
+
+def _clean(p: Poly, tol: float = 1e-12) -> Poly:
+    """Drop coefficients that are float noise relative to the largest one."""
+    return p.prune(tol, relative=True)
+
+
+def _solver_info(res: SOSResult) -> dict[str, Any]:
+    return {
+        "name": res.solver,
+        "status": res.status,
+        "iterations": res.iterations,
+        "formulate_time": round(res.formulate_time, 6),
+        "compile_time": round(res.compile_time, 6),
+        "solve_time": round(res.solve_time, 6),
+    }
+
+
+def _scale(p: AffinePoly) -> float:
+    c = np.abs(p.const)
+    return float(c.max()) if c.size and c.max() > 0 else 1.0
+
+
+class _Builder:
+    """Formulates the SOS programs of one problem (shared settings and degrees)."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.P = problem
+        self.o = problem.options
+        self.names = problem.states
+        self.n = problem.n
+        self.mult_deg = problem.degrees.multiplier
+        self.settings = _solver_settings(self.o.solver)
+        self.margin_scale = 1.0
+        self.stats: dict[str, float] = {"programs": 0, "formulate": 0.0, "compile": 0.0, "solve": 0.0}
+
+    # ------------------------------------------------------------ pieces
+    def program(self) -> SOSProgram:
+        """A new SOS program; margins are measured in the problem's original coordinates."""
+        return SOSProgram(self.names, margin_metric=self.P.state_scale)
+
+    def margin(self, p: AffinePoly, floor: float = 1.0) -> float:
+        """Strictness of a Gram block, relative to the fixed part of its polynomial (at least ``floor``)."""
+        return self.margin_scale * self.o.gram_margin * max(_scale(p), floor)
+
+    def mdeg(self, rest_degree: int, h_degree: int) -> int:
+        d = _even_floor(rest_degree - h_degree)
+        return min(d, self.mult_deg) if self.mult_deg is not None else d
+
+    def solve(self, prog: SOSProgram) -> SOSResult:
+        """Solve with the chosen solver; after a numerical failure retry once with SCS.
+
+        Every program's times are added to ``stats`` (kept or not), for honest benchmarks.
+        """
+        res = self._timed(prog.solve(self.o.solver, self.settings))
+        if res.status in ("numerical_error", "solver_crash") and self.o.solver != "scs":
+            # never accept a result the verifier rejects: that is checked by the caller
+            res2 = self._timed(prog.solve("scs", _solver_settings("scs") | {"max_iters": 20000}), resolve=True)
+            if res2.ok:
+                res2.message = f"{self.o.solver}: {res.status}; solved by scs"
+                return res2
+        return res
+
+    def _timed(self, res: SOSResult, resolve: bool = False) -> SOSResult:
+        st = self.stats
+        st["programs"] += 0 if resolve else 1
+        st["formulate"] += 0.0 if resolve else res.formulate_time
+        st["compile"] += res.compile_time
+        st["solve"] += res.solve_time
+        return res
+
+    def record(self, kind: str, name: str, claim: str, res: SOSResult, key: str, mults: dict[str, str],
+               data: dict[str, Any]) -> CertRecord:
+        d = {"names": list(self.names), **data}
+        return CertRecord(kind, name, claim, res.grams[key], {k: res.grams[v] for k, v in mults.items()}, d,
+                          _solver_info(res))
+
+    def sos_mult(self, prog: SOSProgram, deg: int, name: str, vanish: bool = False) -> AffinePoly:
+        """An SOS multiplier; ``vanish``: it multiplies h in a condition that is zero at the origin."""
+        return prog.new_sos(_half_basis(self.n, deg, vanish), name, margin=self.margin_scale * self.o.gram_margin)
+
+    def closed_loop(self, u: list[Poly] | None) -> list[Poly]:
+        return self.P.closed_loop(u) if u else list(self.P.f)
+
+    def uRu(self, u: list[Poly]) -> Poly:
+        return quadratic_form(u, self.P.R)
+
+    # ------------------------------------------------------------ barrier pieces
+    def c4_expr(self, h: Poly | AffinePoly, F: list[Poly], Z: Poly | AffinePoly) -> AffinePoly:
+        if isinstance(h, AffinePoly):
+            return h.lie(F) + h * Z
+        return AffinePoly.from_poly(lie_derivative(h, F)) + Z * h
+
+    def z_degree(self, h_deg: int, F: list[Poly]) -> int:
+        """Degree of Z in C4: ``Z h`` reaches the degree of ``dh/dx F``, and C4 has even degree."""
+        fdeg = max((p.degree() for p in F), default=1)
+        d = max(0, fdeg - 1)
+        return d + 1 if (d + h_deg) % 2 else d
+
+    def s_procedure(self, prog: SOSProgram, expr: AffinePoly, polys: tuple[Poly, ...], h_deg: int,
+                    prefix: str) -> tuple[AffinePoly, dict[str, str]]:
+        """``expr - sum_k s_k g_k`` over the set's generators (products only up to the degree of h)."""
+        top = max([h_deg] + [p.degree() for p in polys])
+        mults: dict[str, str] = {}
+        for k, gk in enumerate(generators(polys)):
+            if gk.degree() > top:
+                continue
+            name = f"{prefix}_s{k}"
+            sk = self.sos_mult(prog, self.mdeg(top, gk.degree()), name)
+            expr = expr - sk * gk
+            mults[f"s{k}"] = name
+        return expr, mults
+
+    def avoidance(self, prog: SOSProgram, h: AffinePoly | Poly, h_deg: int) -> list[tuple[str, dict[str, str], int]]:
+        """Add C5 for every unsafe set; returns (constraint name, multiplier names, set index)."""
+        out = []
+        for j, S in enumerate(self.P.unsafe):
+            cname = f"C5_{j}"
+            expr, mults = self.s_procedure(prog, -(_lift(h)) - self.o.eps_h, S.polys, h_deg, cname)
+            prog.add_sos(expr, cname, self.margin(expr))
+            out.append((cname, mults, j))
+        return out
+
+    def containment(self, prog: SOSProgram, h: AffinePoly | Poly, h_deg: int) -> tuple[str, dict[str, str]] | None:
+        """Add C6 for the initial set (if any)."""
+        S = self.P.initial_set
+        if S is None:
+            return None
+        expr, mults = self.s_procedure(prog, _lift(h), S.polys, h_deg, "C6")
+        prog.add_sos(expr, "C6", self.margin(expr))
+        return "C6", mults
+
+    def barrier_records(self, res: SOSResult, c5: list, c6: Any, Z: Poly, u_desc: str) -> list[CertRecord]:
+        recs = []
+        for cname, mults, j in c5:
+            recs.append(self.record("C5", cname, f"h <= -eps_h = -{self.o.eps_h:g} on unsafe set {j}", res, cname, mults,
+                                    {"set": j, "eps_h": self.o.eps_h}))
+        if c6 is not None:
+            cname, mults = c6
+            recs.append(self.record("C6", cname, "the initial set lies in {h >= 0}", res, cname, mults, {}))
+        return recs
+
+
+def _lift(p: Poly | AffinePoly) -> AffinePoly:
+    return p if isinstance(p, AffinePoly) else AffinePoly.from_poly(p)
+
+
+def _solver_settings(solver: str) -> dict[str, Any]:
+    if solver == "clarabel":
+        return {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "max_iter": 300}
+    if solver == "scs":
+        return {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000}
+    return {}
+
+
+# ---------------------------------------------------------------- the steps
+
+MARGIN_SCALES = (1.0, 30.0, 900.0)
+
+
+def _sound(res: SOSResult, strict: bool = True, every_block: bool = False) -> bool:
+    """Float proxy of exact verifiability: each strict Gram block keeps its margin after projection.
+
+    ``strict=False`` only asks that the projected block is positive definite; ``every_block`` applies
+    that to blocks solved without a margin too (a margin-free solve has nothing to keep).
+    """
+    for g in res.grams.values():
+        # C3 (margin 0 by design) may be dropped later by the pipeline: it never makes a step unsound
+        if g.size == 0 or (g.margin <= 0 and (not every_block or g.name == "C3")):
+            continue
+        if g.projected_min_eig <= (0.25 * g.margin if strict else 0.0):
+            return False
+    return True
+
+
+def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
+    """Re-solve a step with larger Gram margins when its solution would not survive exact verification.
+
+    A solution that stays unverifiable (a Gram block indefinite beyond what projection can repair) is
+    reported as a failed step ("unverifiable"), so the algorithm falls back instead of writing it.
+    """
+
+    def attempt(self: StepContext, scale: float, args: Any, kwargs: Any) -> _Step:
+        self.B.margin_scale = scale
+        try:
+            return step(self, *args, **kwargs)
+        finally:
+            self.B.margin_scale = 1.0
+
+    @functools.wraps(step)
+    def wrapper(self: StepContext, *args: Any, **kwargs: Any) -> _Step:
+        first: _Step | None = None
+        for scale in MARGIN_SCALES:
+            st = attempt(self, scale, args, kwargs)
+            if not st.ok and first is None and scale == MARGIN_SCALES[0] and st.status != "infeasible":
+                # strict margins can leave no interior (a Gram that must be singular): try without
+                # them, and keep that only if every block is positive definite after projection
+                st = attempt(self, 0.0, args, kwargs)
+                if st.ok and st.result is not None and not _sound(st.result, strict=False, every_block=True):
+                    return _Step(False, "unverifiable", result=st.result)
+                return st
+            if st.ok and (st.result is None or _sound(st.result)):
+                return st
+            if not st.ok and first is None:
+                return st
+            if not st.ok:
+                break
+            first = first or st
+        if first.result is not None and not _sound(first.result, strict=False):
+            return _Step(False, "unverifiable", result=first.result)
+        return first
+
+    return wrapper
+
+
+class StepContext:
+    """What every step needs: the problem, its builder, degrees and box moments."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.P = problem
+        self.B = _Builder(problem)
+        self.o = problem.options
+        self.deg = problem.degrees
+        self.names = problem.states
+        self.n = problem.n
+        self.trivial = not problem.unsafe
+        self.moments_cache: dict[bytes, np.ndarray] = {}
+
+    # ------------------------------------------------------------ utilities
+    def moments(self, exps: np.ndarray) -> np.ndarray:
+        key = exps.tobytes() + bytes(str(exps.shape), "ascii")
+        if key not in self.moments_cache:
+            self.moments_cache[key] = moment_vector(exps, self.P.domain)
+        return self.moments_cache[key]
+
+    def int_box(self, p: Poly) -> float:
+        return float(self.moments(p.exps) @ p.coefs) if p.nterms else 0.0
+
+    def trivial_h(self) -> Poly:
+        return Poly.constant(self.names, 1.0)
+

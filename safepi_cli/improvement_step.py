@@ -1,0 +1,70 @@
+"""Improvement step of Algorithm 1: u^p = -1/2 R^-1 (dV/dx g)', then the 2.1 / 2.2 alternation."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .barrier_step import BarrierStep
+from .certificate import CertRecord
+from .formulation import _clean
+from .poly import Poly
+
+
+class ImprovementStep(BarrierStep):
+    """Policy improvement: the performance policy and the safe correction that keeps {h >= 0} invariant."""
+
+    # ------------------------------------------------------------ improvement
+    def performance_policy(self, V: Poly) -> list[Poly]:
+        """u^p = -1/2 R^-1 (dV/dx g)'."""
+        P = self.P
+        grad = V.gradient()
+        LgV = []
+        for j in range(P.m):
+            acc = Poly.zero(self.names)
+            for i in range(self.n):
+                if P.g[i][j].nterms and grad[i].nterms:
+                    acc = acc + grad[i] * P.g[i][j]
+            LgV.append(acc)
+        Rinv = np.linalg.inv(P.R)
+        up = []
+        for a in range(P.m):
+            acc = Poly.zero(self.names)
+            for b in range(P.m):
+                if Rinv[a, b] != 0 and LgV[b].nterms:
+                    acc = acc + LgV[b] * (-0.5 * Rinv[a, b])
+            up.append(_clean(acc))
+        return up
+
+    def improve(self, V: Poly, h: Poly) -> list[tuple[list[Poly], list[Poly], Poly, Poly, list[CertRecord], float]]:
+        """Step 2: alternate 2.1 (u_safe, Z | h) and 2.2 (h | u_safe, Z).
+
+        Returns the certified (policy, u_safe, h, Z, barrier certificates, intervention) pairs, the latest last.
+        """
+        up = self.performance_policy(V)
+        if self.trivial:
+            zero = [Poly.zero(self.names) for _ in up]
+            return [(up, zero, h, Poly.zero(self.names), [], 0.0)]
+        Fp = self.P.closed_loop(up)
+        out = []
+        prev_int = None
+        for _ in range(max(1, self.o.alternation_rounds)):
+            st = self.z_step(h, Fp, g_free=True)
+            if not st.ok:
+                break
+            us, Z, inter = st.values["u_safe"], st.values["Z"], st.values["intervention"]
+            u = [_clean(a + b) for a, b in zip(up, us)]
+            F = self.P.closed_loop(u)
+            c4 = self.c4_record(st, "u")
+            fixed = self.fixed_barrier_records(h)
+            if fixed.ok:
+                out.append((u, us, h, Z, [c4] + fixed.records, inter))
+            hs = self.h_step(F, Z, h, "u")
+            if not hs.ok:
+                break
+            h = hs.values["h"]
+            out.append((u, us, h, Z, hs.records, inter))
+            if prev_int is not None and abs(prev_int - inter) <= self.o.tolerance * max(abs(prev_int), 1e-12):
+                break
+            prev_int = inter
+        return out
+

@@ -23,29 +23,11 @@ unsafe:
 domain: [[-3, 3], [-3, 3]]
 degrees: {value: 2, barrier: 4}
 simulate: {horizon: 10, initial_states: [[1.5, 0], [1.2, 0.3], [1.8, -0.2]]}
-# Outcome here (expected failure, numerical): X0 reaches past the saddle (sqrt(3), 0), so trajectories from X0
-#   escape to infinity and the safe set must be unbounded: no Lyapunov sublevel set works, and safepi falls
-#   back to the global form (Z = 0: dh/dx f is SOS). That polynomial vanishes at the three equilibria
-#   (0, 0), (+-sqrt(3), 0), so every Gram matrix of it is singular at the irrational points m(+-sqrt(3), 0):
-#   a strict margin leaves the SDP without interior (Clarabel: optimal_inaccurate at degrees 4 and 6), and
-#   the margin-free solution cannot be proven PSD exactly. safepi reports it instead of writing an unproven
-#   certificate. (The degree-4 certificate of the SumOfSquares.jl tutorial uses free, non-SOS multipliers.)
-name: prajna2d
-description: Prajna & Jadbabaie 2004 - autonomous barrier certificate, degree 4
-states: [x1, x2]
-inputs: []
-dynamics:
-  x1: x2
-  x2: -x1 + x1**3/3 - x2
-initial_set: (x1 - 1.5)**2 + x2**2 <= 0.25
-unsafe:
-  - (x1 + 1)**2 + (x2 + 1)**2 <= 0.16
-domain: [[-3, 3], [-3, 3]]
-degrees: {value: 2, barrier: 4}
-simulate: {horizon: 10, initial_states: [[1.5, 0], [1.2, 0.3], [1.8, -0.2]]}
-# Outcome here: the Lyapunov-level candidates pass C4 but cannot contain X0, so safepi falls back to the
-#   global form (Z = 0: dh/dt >= 0 everywhere) at degree 4 and certifies it exactly; {h >= 0} is unbounded.
+# Outcome here: certified at degree 4 and verified exactly. X0 reaches past the saddle (sqrt(3), 0), so no
+#   Lyapunov sublevel set of the linearization contains it; the global form (Z = 0) has no interior (dh/dx f
+#   vanishes at the three equilibria). A constant-Z seed (Z = 1: dh/dt >= -h, as peers publish) is strictly
+#   feasible and certifies {h >= 0} (unbounded) exactly.
 expect:
-  status: failed
-  reason: no barrier certificate
+  status: certified
+  tier: exact
   barrier_degree_published: 4

@@ -8,10 +8,18 @@ import numpy as np
 
 from .certificate import CertRecord
 from .errors import InfeasibleError
-from .formulation import H_COEF_BOUND, StepContext, _clean, _even_floor, _mons, _Step, robust
+from .formulation import StepContext, _clean, _even_floor, _mons, _Step, robust
 from .poly import Poly, linear_part
 from .safe_set import quadratic_part, safe_set_size
 from .sos import AffinePoly, LinForm
+
+Z_SEEDS = (0.1, 1.0, 10.0)  # constant Z of the barrier seeds (DESIGN.md section 2: Z may be any polynomial)
+H_COEF_BOUND = 1e3  # |coefficients| of a barrier of degree > 2 (scaled states, h(0) = 1)
+
+
+def _concave(h: Poly) -> bool:
+    H, _, _ = quadratic_part(h)
+    return bool(np.linalg.eigvalsh(-H).min() > 0)
 
 
 class BarrierStep(StepContext):
@@ -64,8 +72,16 @@ class BarrierStep(StepContext):
 
     # ------------------------------------------------------------ barrier: h step (fix Z, u)
     @robust
-    def h_step(self, F: list[Poly], Z: Poly, h_prev: Poly | None, u_desc: str, contain: bool = True) -> _Step:
-        """Fix u and Z; find h with h(0) = 1 enlarging {h >= 0} subject to C4, C5 (and C6 when ``contain``)."""
+    def h_step(self, F: list[Poly], Z: Poly, h_prev: Poly | None, u_desc: str, contain: bool = True,
+               bounded: bool | None = None) -> _Step:
+        """Fix u and Z; find h with h(0) = 1 enlarging {h >= 0} subject to C4, C5 (and C6 when ``contain``).
+
+        A quadratic h is concave (a bounded ellipsoid, log-det objective) unless ``bounded`` is False: then,
+        as for higher degrees, the mean of h over the domain is maximized (a saddle's invariant set is unbounded).
+        By default a step keeps the kind of ``h_prev``.
+        """
+        if bounded is None:
+            bounded = h_prev is None or h_prev.degree() != 2 or _concave(h_prev)
         B = self.B
         dh = self.deg.barrier
         prog = self.B.program()
@@ -76,7 +92,7 @@ class BarrierStep(StepContext):
         prog.add_sos(expr, "C4", B.margin(expr))
         c5 = B.avoidance(prog, h, dh)
         c6 = B.containment(prog, h, dh) if contain else None
-        if dh == 2:
+        if dh == 2 and bounded:
             # majorize-minimize log det of P = -Hess/2: minimize tr(P_prev^{-1} P) with P >= small I
             idx = {tuple(e): k for k, e in enumerate(h.exps.tolist())}
             Pm = []
@@ -205,6 +221,14 @@ class BarrierStep(StepContext):
                 h = hs.values["h"]
                 out.append((h, Z, hs.records))
         if not out:
+            # C4 with a constant Z = z > 0 is strictly feasible at every equilibrium (Z h(x*) > 0) and, for fixed
+            # Z, convex in h: seed the alternation with the largest certified set over a small sweep of z
+            seeds = self.constant_z_seeds(F, u_desc)
+            if seeds:
+                h, Z, recs, z = seeds[-1]
+                out.extend((hh, ZZ, rr) for hh, ZZ, rr, _ in seeds)
+                notes.append(f"initial barrier from a constant-Z seed (Z = {z:g}: dh/dt >= -{z:g} h)")
+        if not out:
             Z = Poly.zero(self.names)
             hs = self.h_step(F, Z, None, u_desc)
             if not hs.ok:
@@ -231,6 +255,24 @@ class BarrierStep(StepContext):
             h, Z, area = hs.values["h"], zs.values["Z"], area_new
             out.append((h, Z, hs.records))
         return out, notes
+
+    def constant_z_seeds(self, F: list[Poly], u_desc: str) -> list[tuple[Poly, Poly, list[CertRecord], float]]:
+        """h steps with a constant Z = z for z in :data:`Z_SEEDS`: bounded sets first, then any set (degree 2).
+
+        Returns the certified ``(h, Z, certificates, z)``, smallest set first.
+        """
+        found: list[tuple[float, int, tuple[Poly, Poly, list[CertRecord], float]]] = []
+        for k, z in enumerate(Z_SEEDS):
+            Z = Poly.constant(self.names, z)
+            for bounded in (True, False) if self.deg.barrier == 2 else (True,):
+                hs = self.h_step(F, Z, None, u_desc, bounded=bounded)
+                if hs.ok:
+                    h = hs.values["h"]
+                    size = safe_set_size(h, self.P)
+                    found.append((size if size is not None else 0.0, -k, (h, Z, hs.records, z)))
+                    break
+        found.sort(key=lambda t: (t[0], t[1]))
+        return [c for _, _, c in found]
 
     def grow_to_contain(self, F: list[Poly], h: Poly, Z: Poly, u_desc: str) -> tuple[Poly, Poly]:
         """Enlarge an invariant set that avoids the unsafe sets (C4, C5 only) until it can hold X0."""

@@ -8,7 +8,7 @@ import numpy as np
 
 from .certificate import CertRecord
 from .errors import InfeasibleError
-from .formulation import StepContext, _clean, _even_floor, _mons, _Step, robust
+from .formulation import StepContext, _clean, _even_floor, _mons, _Step, describe, robust, suggestion
 from .poly import Poly, linear_part
 from .safe_set import quadratic_part, safe_set_size
 from .sos import AffinePoly, LinForm
@@ -234,8 +234,10 @@ class BarrierStep(StepContext):
             if not hs.ok:
                 raise InfeasibleError(
                     f"no barrier certificate for {u_desc} at degree {self.deg.barrier}: neither a Lyapunov sublevel "
-                    f"set nor the global form (Z = 0) satisfies C4/C5/C6 ({hs.status})",
-                    condition="C4/C5/C6", suggestion="raise degrees.barrier, or start from a more conservative policy",
+                    f"set, nor a constant-Z seed, nor the global form (Z = 0) satisfies C4/C5/C6 (global form: "
+                    f"{describe(hs)})",
+                    condition="C4/C5/C6",
+                    suggestion=suggestion(hs, "degrees.barrier, or start from a more conservative policy"),
                 )
             notes.append("initial barrier from the global form (Z = 0: dh/dt >= 0 everywhere)")
             h = hs.values["h"]

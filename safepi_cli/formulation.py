@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from .certificate import CertRecord, generators
+from .facial import STAGES
 from .poly import Poly, lie_derivative, moment_vector, monomials_of_degree, quadratic_form
 from .sos import AffinePoly, SOSProgram, SOSResult
 from .spec import Problem
@@ -29,6 +30,8 @@ class _Step:
     records: list[CertRecord] = field(default_factory=list)
     values: dict[str, Any] = field(default_factory=dict)
     result: SOSResult | None = None
+    cause: str = ""  # of a failure: infeasible | no_interior | numerical (see robust)
+    detail: str = ""
 
 
 # ---------------------------------------------------------------- helpers
@@ -85,7 +88,8 @@ class _Builder:
         self.mult_deg = problem.degrees.multiplier
         self.settings = _solver_settings(self.o.solver)
         self.margin_scale = 1.0
-        self.stats: dict[str, float] = {"programs": 0, "formulate": 0.0, "compile": 0.0, "solve": 0.0}
+        self.stats: dict[str, float] = {"programs": 0, "formulate": 0.0, "compile": 0.0, "solve": 0.0, "retries": 0,
+                                        **{f"removed_{s}": 0 for s in STAGES}}
 
     # ------------------------------------------------------------ pieces
     def program(self) -> SOSProgram:
@@ -120,6 +124,10 @@ class _Builder:
         st["formulate"] += 0.0 if resolve else res.formulate_time
         st["compile"] += res.compile_time
         st["solve"] += res.solve_time
+        if not resolve:
+            for stage, k in res.reduction.items():
+                if stage in STAGES:
+                    st[f"removed_{stage}"] = st.get(f"removed_{stage}", 0) + k
         return res
 
     def record(self, kind: str, name: str, claim: str, res: SOSResult, key: str, mults: dict[str, str],
@@ -221,16 +229,22 @@ def _sound(res: SOSResult, strict: bool = True, every_block: bool = False) -> bo
         # C3 (margin 0 by design) may be dropped later by the pipeline: it never makes a step unsound
         if g.size == 0 or (g.margin <= 0 and (not every_block or g.name == "C3")):
             continue
-        if g.projected_min_eig <= (0.25 * g.margin if strict else 0.0):
+        if g.projected_min_eig <= (0.25 * g.margin if strict else 0.0) or g.unrepresented != 0.0:
             return False
     return True
 
 
 def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
-    """Re-solve a step with larger Gram margins when its solution would not survive exact verification.
+    """Solve a step, then retry in the way that fits its failure.
 
-    A solution that stays unverifiable (a Gram block indefinite beyond what projection can repair) is
-    reported as a failed step ("unverifiable"), so the algorithm falls back instead of writing it.
+    - solved, but a margin does not survive projection (the answer is accurate): larger margins;
+    - infeasible *with* margins (the usual cause: the margin itself), an inaccurate answer, or a numerical
+      failure: the margin-free solve on the reduced bases, kept when every block stays positive definite
+      after projection (the pipeline then checks it exactly).
+
+    A step that still fails says why (``cause``): ``infeasible`` (the margin-free program is infeasible:
+    the solver's or the reduction's certificate), ``no_interior`` (a margin-free point exists but lies on
+    the boundary of the cone; ``detail`` names the face) or ``numerical``.
     """
 
     def attempt(self: StepContext, scale: float, args: Any, kwargs: Any) -> _Step:
@@ -240,30 +254,94 @@ def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
         finally:
             self.B.margin_scale = 1.0
 
+    def margin_free(self: StepContext, first: _Step, args: Any, kwargs: Any) -> _Step:
+        self.B.stats["retries"] = self.B.stats.get("retries", 0) + 1
+        st = attempt(self, 0.0, args, kwargs)
+        if st.ok and (st.result is None or _sound(st.result, strict=False, every_block=True)):
+            return st
+        if st.ok:
+            return _Step(False, "unverifiable", result=st.result, cause="no_interior", detail=face_hint(st.result))
+        if st.status == "infeasible":
+            why = st.result.message if st.result is not None and st.result.message else "the solver's certificate"
+            return _Step(False, "infeasible", result=st.result, cause="infeasible",
+                         detail=f"infeasible also without margins ({why})")
+        return _Step(False, st.status, result=st.result, cause="numerical",
+                     detail=f"with margins: {first.status}; without: {st.status}")
+
     @functools.wraps(step)
     def wrapper(self: StepContext, *args: Any, **kwargs: Any) -> _Step:
-        first: _Step | None = None
-        for scale in MARGIN_SCALES:
+        st = attempt(self, MARGIN_SCALES[0], args, kwargs)
+        if st.ok and (st.result is None or _sound(st.result)):
+            return st
+        if not st.ok or st.result is None or st.result.status != "optimal" or "solved by" in st.result.message:
+            return margin_free(self, st, args, kwargs)
+        first = st
+        for scale in MARGIN_SCALES[1:]:
+            self.B.stats["retries"] = self.B.stats.get("retries", 0) + 1
             st = attempt(self, scale, args, kwargs)
-            if not st.ok and first is None and scale == MARGIN_SCALES[0] and st.status != "infeasible":
-                # strict margins can leave no interior (a Gram that must be singular): try without
-                # them, and keep that only if every block is positive definite after projection
-                st = attempt(self, 0.0, args, kwargs)
-                if st.ok and st.result is not None and not _sound(st.result, strict=False, every_block=True):
-                    return _Step(False, "unverifiable", result=st.result)
-                return st
             if st.ok and (st.result is None or _sound(st.result)):
                 return st
-            if not st.ok and first is None:
-                return st
-            if not st.ok:
+            if not st.ok or st.result is None or st.result.status != "optimal":
                 break
-            first = first or st
-        if first.result is not None and not _sound(first.result, strict=False):
-            return _Step(False, "unverifiable", result=first.result)
-        return first
+        if first.result is not None and _sound(first.result, strict=False):
+            return first
+        return margin_free(self, first, args, kwargs)
 
     return wrapper
+
+
+def face_hint(res: SOSResult | None) -> str:
+    """Where a margin-free answer touches the boundary: the near-null directions of its singular Gram blocks.
+
+    A direction along one monomial is a coordinate face the reduction did not find; any other (e.g. along
+    ``x1 - x3``) is a face that needs a Gram matrix in a non-monomial basis.
+    """
+    if res is None:
+        return ""
+    out = []
+    for g in res.grams.values():
+        if g.size == 0 or g.projected_min_eig > 0:
+            continue
+        w, U = np.linalg.eigh(g.gram)
+        scale = max(float(np.abs(w).max()), 1e-300)
+        null = U[:, w <= 1e-7 * scale]
+        if null.shape[1] == 0:
+            null = U[:, :1]
+        v = null[:, 0]
+        v = v / v[np.argmax(np.abs(v))]
+        terms = [(c, m) for c, m in zip(v, g.basis.tolist()) if abs(c) > 1e-3]
+        names = res.names if res.names else tuple(f"x{i + 1}" for i in range(g.basis.shape[1]))
+        text = " + ".join(f"{c:.3g}*{_mono(m, names)}" for c, m in terms).replace("+ -", "- ")
+        kind = "a coordinate face" if len(terms) == 1 else "not a coordinate face"
+        out.append(f"{g.name}: Gram singular along m = {text} ({kind}, dimension {null.shape[1]})")
+    return "; ".join(out[:3])
+
+
+def _mono(e: list[int], names: tuple[str, ...]) -> str:
+    parts = [n if k == 1 else f"{n}^{k}" for n, k in zip(names, e) if k]
+    return "*".join(parts) or "1"
+
+
+def suggestion(st: _Step | None, raise_what: str) -> str:
+    """What to change, following the cause of the failure."""
+    if st is None or st.cause in ("", "infeasible"):
+        return f"raise {raise_what}"
+    if st.cause == "no_interior":
+        return (f"the program has no strictly feasible point (see the face above); raising {raise_what} may not "
+                "help: change the problem (e.g. localize with a safe set) or the degrees so that the face disappears")
+    return f"a numerical failure: try options.solver (scs, mosek) or options.scale_states; or raise {raise_what}"
+
+
+def describe(st: _Step) -> str:
+    """The real cause of a failed step, for messages."""
+    if st.cause == "infeasible":
+        return f"infeasible ({st.detail})"
+    if st.cause == "no_interior":
+        return "no interior: a margin-free solution exists only on the boundary of the SOS cone" + (
+            f"; {st.detail}" if st.detail else "")
+    if st.cause == "numerical":
+        return f"numerical ({st.detail})"
+    return st.status
 
 
 class StepContext:

@@ -20,7 +20,11 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from .facial import Reduction, reduce_program
 from .poly import Poly, combine_terms, graded_order, monomials_of_degree, unique_monomials
+
+#: forced zeros and diagonal facial reduction before every solve (a program may opt out)
+REDUCE_BY_DEFAULT = True
 
 #: The normalized solver statuses.
 STATUSES = (
@@ -268,6 +272,8 @@ class GramRecord:
     margin: float = 0.0
     projected_min_eig: float = 0.0  # after the least-norm correction that makes m'Qm = p (floats)
     poly: Poly | None = None  # the certified polynomial p at the solution (floats; informative)
+    removed: int = 0  # monomials of the Newton basis the reduction removed (forced zero rows and columns)
+    unrepresented: float = 0.0  # largest |coefficient| of p on a monomial no basis pair produces (must be 0)
 
     @property
     def size(self) -> int:
@@ -288,6 +294,8 @@ class SOSResult:
     message: str = ""
     grams: dict[str, GramRecord] = field(default_factory=dict)
     values: dict[int, np.ndarray] = field(default_factory=dict)
+    reduction: dict[str, int] = field(default_factory=dict)  # monomials removed per stage (facial.STAGES), rounds
+    names: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -419,9 +427,13 @@ class SOSProgram:
         The indeterminates.
     margin_metric : sequence of float, optional
         State scale ``d`` (see :meth:`margin_diagonal`).
+    reduce : bool, optional
+        Forced zeros and diagonal facial reduction before solving (:mod:`safepi_cli.facial`); default
+        :data:`REDUCE_BY_DEFAULT`. Margins apply to the reduced Gram bases.
     """
 
-    def __init__(self, names: tuple[str, ...] | list[str], margin_metric: tuple[float, ...] | None = None) -> None:
+    def __init__(self, names: tuple[str, ...] | list[str], margin_metric: tuple[float, ...] | None = None,
+                 reduce: bool | None = None) -> None:
         self.names = tuple(names)
         self._blocks: list[tuple[str, int]] = []  # ("vec", size) or ("psd", k)
         self._sos: list[_SOSConstraint] = []
@@ -434,6 +446,9 @@ class SOSProgram:
         self._t0 = time.perf_counter()
         self._formulate_time: float | None = None
         self._metric = None if margin_metric is None else np.asarray(margin_metric, dtype=float)
+        self._margins: dict[int, np.ndarray] = {}  # psd block -> the diagonal margin of Q = S + diag(margin)
+        self.reduce = reduce if reduce is not None else REDUCE_BY_DEFAULT
+        self._reduction: Reduction | None = None
 
     # -------------------------------------------------------- variables
     def _block(self, kind: str, size: int) -> int:
@@ -477,16 +492,16 @@ class SOSProgram:
         k = basis.shape[0]
         blk = self._block("psd", k)
         mons, A = gram_map(basis)
-        M = margin * np.diag(self.margin_diagonal(basis))
-        self._multipliers[name] = (blk, basis, M)
-        const = A @ M.reshape(-1, order="F")
-        return AffinePoly(self.names, mons, const, {blk: A})
+        self._margins[blk] = margin * self.margin_diagonal(basis)
+        self._multipliers[name] = (blk, basis, np.diag(self._margins[blk]))
+        return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), {blk: A})
 
     # -------------------------------------------------------- constraints
     def add_sos(self, p: AffinePoly | Poly, name: str, margin: float = 0.0) -> np.ndarray:
         """Constrain ``p`` to be SOS, with Gram matrix ``Q >= margin * diag(w)``. Returns the basis.
 
-        One PSD block and ONE sparse equality ``A vec(S) - coef(p) = -A vec(margin * diag(w))``.
+        One PSD block and ONE sparse equality ``A vec(Q) = coef(p)`` with ``Q = S + margin * diag(w)``, S PSD
+        (the margin is applied at assembly, on the reduced basis).
         """
         p = _lift(p, self.names)
         mask = p.support_mask()
@@ -507,9 +522,9 @@ class SOSProgram:
                            shape=(uniq.shape[0], p.exps.shape[0]))
         AQ = (E1 @ A).tocsr()
         blk = self._block("psd", k)
-        margin_matrix = margin * np.diag(self.margin_diagonal(basis))
-        # m'(S + margin) m = p   <=>   AQ vec(S) - E2 coef(p) + AQ vec(margin) = 0
-        eq = LinForm(AQ @ margin_matrix.reshape(-1, order="F"), {blk: AQ}) - (E2 @ self.coef(p))
+        self._margins[blk] = margin * self.margin_diagonal(basis)
+        margin_matrix = np.diag(self._margins[blk])
+        eq = LinForm(np.zeros(AQ.shape[0]), {blk: AQ}) - (E2 @ self.coef(p))
         self._eqs.append(eq)
         self._sos.append(_SOSConstraint(name, p, basis, blk, margin_matrix))
         return basis
@@ -543,19 +558,49 @@ class SOSProgram:
     def gram_sizes(self) -> list[int]:
         return [int(c.basis.shape[0]) for c in self._sos]
 
-    def _layout(self) -> tuple[list[int], list[sp.csr_matrix], int]:
-        """Column offset of each block in x and the map from vec(block) to its columns."""
+    def _layout(self, reduced: bool = True) -> tuple[list[int], list[sp.csr_matrix], int]:
+        """Column offset of each block in x and the map from vec(block) to its columns.
+
+        A PSD block keeps the indices the reduction left (all of them when ``reduced`` is False).
+        """
         offsets, maps, n = [], [], 0
-        for kind, size in self._blocks:
+        keep = self._reduction.keep if reduced and self._reduction is not None else {}
+        for b, (kind, size) in enumerate(self._blocks):
             offsets.append(n)
             if kind == "psd":
-                T = _vec_to_tri(size)
+                idx = keep.get(b, np.arange(size))
+                r = idx.size
+                T = _vec_to_tri(r)
+                if r < size:  # vec(Q) = P vec(Q[idx, idx]): the removed rows and columns are zero
+                    full = (idx[:, None] + size * idx[None, :]).reshape(-1, order="F")
+                    P = sp.csr_matrix((np.ones(r * r), (full, np.arange(r * r))), shape=(size * size, r * r))
+                    T = (P @ T).tocsr()
                 maps.append(T)
                 n += T.shape[1]
             else:
                 maps.append(sp.identity(size, format="csr"))
                 n += size
         return offsets, maps, n
+
+    def _margin_vec(self, b: int) -> np.ndarray | None:
+        """vec of the margin matrix of block b on its kept indices (None without a margin)."""
+        m = self._margins.get(b)
+        if m is None or not np.any(m):
+            return None
+        size = self._blocks[b][1]
+        d = np.zeros(size)
+        idx = self._reduction.keep.get(b, np.arange(size)) if self._reduction is not None else np.arange(size)
+        d[idx] = m[idx]
+        return np.diag(d).reshape(-1, order="F")
+
+    def _shift(self, form: LinForm) -> LinForm:
+        """The form with Q = S + margin substituted: a constant shift for every Gram block with a margin."""
+        shift = np.zeros(form.rows)
+        for k, M in form.lin.items():
+            mv = self._margin_vec(k)
+            if mv is not None:
+                shift = shift + M @ mv
+        return LinForm(form.const + shift, form.lin) if np.any(shift) else form
 
     def _matrix(self, form: LinForm, layout: tuple[list[int], list[sp.csr_matrix], int]) -> sp.csr_matrix:
         offsets, maps, n = layout
@@ -573,18 +618,19 @@ class SOSProgram:
     def _conic(self) -> dict[str, Any]:
         """``A x + s = b``: zero cone (equalities), nonnegative cone (inequalities), PSD triangle cones."""
         layout = self._layout()
-        offsets, _, n = layout
+        offsets, maps, n = layout
         A_rows: list[sp.csr_matrix] = []
         b_rows: list[np.ndarray] = []
         cones: list[tuple[str, int]] = []
         for kind, forms in (("zero", self._eqs), ("nonneg", self._les)):
             forms = [f for f in forms if f.rows]
             if forms:
-                F = LinForm.stack(forms)
+                F = self._shift(LinForm.stack(forms))
                 A_rows.append(self._matrix(F, layout))
                 b_rows.append(-F.const)
                 cones.append((kind, F.rows))
-        for blk, (kind, k) in enumerate(self._blocks):
+        for blk, (kind, _k) in enumerate(self._blocks):
+            k = int(round(math.sqrt(maps[blk].shape[1] * 2 + 0.25) - 0.5)) if kind == "psd" else 0
             if kind != "psd" or k == 0:
                 continue
             r, c = _tri_index(k)
@@ -597,7 +643,7 @@ class SOSProgram:
             k = len(mat)
             r, c = _tri_index(k)
             scale = np.where(r == c, 1.0, math.sqrt(2.0))
-            entries = LinForm.stack([(mat[i][j] + mat[j][i]) * (0.5 * s) for i, j, s in zip(r, c, scale)])
+            entries = self._shift(LinForm.stack([(mat[i][j] + mat[j][i]) * (0.5 * s) for i, j, s in zip(r, c, scale)]))
             A_rows.append(-self._matrix(entries, layout))
             b_rows.append(entries.const)
             cones.append(("psd", k))
@@ -606,11 +652,11 @@ class SOSProgram:
         q = np.zeros(n)
         const = 0.0
         if self._obj_lin is not None:
-            total = np.ones((1, self._obj_lin.rows)) @ self._obj_lin
+            total = self._shift(np.ones((1, self._obj_lin.rows)) @ self._obj_lin)
             q += np.asarray(self._matrix(total, layout).todense()).reshape(-1)
             const += float(total.const[0])
         G_parts, g_parts = [], []
-        for form in self._obj_sq:
+        for form in map(self._shift, self._obj_sq):
             G_parts.append(self._matrix(form, layout))
             g_parts.append(form.const)
         if G_parts:
@@ -629,8 +675,17 @@ class SOSProgram:
         """Solve; never raises for solver failures: the status says what happened."""
         if self._formulate_time is None:  # a re-solve (e.g. a fallback solver) does not formulate again
             self._formulate_time = time.perf_counter() - self._t0
-        res = SOSResult(status="solver_crash", solver=solver.lower(), formulate_time=self._formulate_time)
+        res = SOSResult(status="solver_crash", solver=solver.lower(), formulate_time=self._formulate_time,
+                        names=self.names)
         t1 = time.perf_counter()
+        self._reduce()
+        red = self._reduction
+        if red is not None:
+            res.reduction = {**red.removed, "rounds": red.rounds, "fixed": sum(len(v) for v in red.fixed.values())}
+            if red.infeasible:
+                res.status, res.message = "infeasible", f"proved by the reduction: {red.infeasible}"
+                res.compile_time = time.perf_counter() - t1
+                return res
         data = self._conic()
         try:
             with warnings.catch_warnings():
@@ -656,21 +711,51 @@ class SOSProgram:
         for k in range(len(self._blocks)):
             xk = x[offsets[k]: offsets[k] + maps[k].shape[1]]
             res.values[k] = maps[k] @ xk
+            mv = self._margin_vec(k)
+            if mv is not None:
+                res.values[k] = res.values[k] + mv
+        if red is not None:  # coefficients the rows force take their forced value exactly (zeros stay zeros)
+            for k, fixed in red.fixed.items():
+                for i, v in fixed.items():
+                    res.values[k][i] = v
         res.objective = float(data["q"] @ x + 0.5 * x @ (data["P"] @ x)) + data["const"]
         for c in self._sos:
             if c.block is None:
                 res.grams[c.name] = GramRecord(c.name, c.basis, np.zeros((0, 0)), _max_abs(res.value(c.poly).coefs))
                 continue
-            k = c.basis.shape[0]
-            Q = res.values[c.block].reshape(k, k, order="F")
-            Q = 0.5 * (Q + Q.T) + c.margin
-            res.grams[c.name] = _gram_record(c.name, c.basis, Q, res.value(c.poly), float(np.diag(c.margin).min()))
-        for mname, (blk, basis, M) in self._multipliers.items():
-            k = basis.shape[0]
-            Q = res.values[blk].reshape(k, k, order="F")
-            Q = 0.5 * (Q + Q.T) + M
-            res.grams[mname] = _gram_record(mname, basis, Q, None, float(np.diag(M).min()) if k else 0.0)
+            res.grams[c.name] = self._gram(c.name, c.block, c.basis, res, res.value(c.poly))
+        for mname, (blk, basis, _M) in self._multipliers.items():
+            res.grams[mname] = self._gram(mname, blk, basis, res, None)
         return res
+
+    def _reduce(self) -> None:
+        """Forced zeros and diagonal facial reduction (once per program; re-solves reuse it)."""
+        if self._reduction is not None or not self.reduce:
+            return
+        layout = self._layout(reduced=False)
+        offsets, _, n = layout
+
+        def rows(forms: list[LinForm]) -> tuple[sp.csr_matrix, np.ndarray]:
+            forms = [f for f in forms if f.rows]
+            if not forms:
+                return sp.csr_matrix((0, n)), np.zeros(0)
+            F = LinForm.stack(forms)
+            return self._matrix(F, layout), F.const
+
+        E, c = rows(self._eqs)
+        L, cl = rows(self._les)
+        self._reduction = reduce_program(self._blocks, offsets, n, E, c, L, cl)
+
+    def _gram(self, name: str, blk: int, basis: np.ndarray, res: SOSResult, p: Poly | None) -> GramRecord:
+        """The Gram record of a block on its kept basis (the removed monomials have zero rows and columns)."""
+        k = basis.shape[0]
+        Q = res.values[blk].reshape(k, k, order="F")
+        Q = 0.5 * (Q + Q.T)
+        idx = self._reduction.keep.get(blk, np.arange(k)) if self._reduction is not None else np.arange(k)
+        margins = self._margins.get(blk, np.zeros(k))[idx]
+        rec = _gram_record(name, basis[idx], Q[np.ix_(idx, idx)], p, float(margins.min()) if idx.size else 0.0)
+        rec.removed = k - idx.size
+        return rec
 
 
 _CLARABEL_STATUS = {
@@ -758,11 +843,17 @@ def _max_abs(x: np.ndarray) -> float:
 
 def _gram_record(name: str, basis: np.ndarray, Q: np.ndarray, p: Poly | None, margin: float = 0.0) -> GramRecord:
     min_eig = float(np.linalg.eigvalsh(Q).min()) if Q.size else 0.0
-    resid, proj = 0.0, min_eig
+    resid, proj, unrep = 0.0, min_eig, 0.0
     if p is not None and Q.size:
         resid = _max_abs((gram_poly(basis, Q, p.names) - p).coefs)
         proj = float(np.linalg.eigvalsh(project_gram_float(basis, Q, p)).min())
-    return GramRecord(name, basis, Q, resid, min_eig, margin, proj, p)
+        mons, _ = gram_map(basis)
+        produced = {tuple(r) for r in mons.tolist()}
+        out = [abs(float(c)) for e, c in zip(p.exps.tolist(), p.coefs.tolist()) if tuple(e) not in produced]
+        unrep = max(out, default=0.0)
+    elif p is not None:
+        unrep = _max_abs(p.coefs)
+    return GramRecord(name, basis, Q, resid, min_eig, margin, proj, p, unrepresented=unrep)
 
 
 def project_gram_float(basis: np.ndarray, Q: np.ndarray, p: Poly) -> np.ndarray:

@@ -19,7 +19,7 @@ import numpy as np
 from .certificate import CertRecord
 from .errors import InfeasibleError
 from .evaluation_step import EvaluationStep
-from .formulation import _Builder, _sq_norm, _Step, robust  # noqa: F401 - re-exported for claim.py and tests
+from .formulation import _Builder, _sq_norm, _Step, describe, robust, suggestion  # noqa: F401 - re-exported
 from .improvement_step import ImprovementStep
 from .poly import Poly, linear_part
 from .safe_set import quadratic_part, safe_set_size, view_box  # noqa: F401 - re-exported
@@ -163,10 +163,11 @@ class Synthesis(ImprovementStep, EvaluationStep):
         except InfeasibleError as exc:
             return exc
         attempts = [(c, False) for c in reversed(bcands)] + [(bcands[0], True)]
-        status = "infeasible"
+        last: _Step | None = None
+        rejected = False
         for (h, Z, brecs), relax in attempts:
             ev = self.evaluate(u0, h, None, allow_delta=relax)
-            status = ev.status
+            last = ev
             if ev.ok and relax:
                 ev.values.setdefault("notes", []).append(
                     f"C2 infeasible with delta = 0 on every certified safe set; relaxed: delta = "
@@ -178,9 +179,10 @@ class Synthesis(ImprovementStep, EvaluationStep):
                          brecs + ev.records, None, bn + ev.values.get("notes", []), {"total": time.perf_counter() - t0})
             if self._emit(it):
                 return None
-            status = "rejected by the exact verifier"
-        return InfeasibleError(f"C2 (performance) infeasible for the initial policy even with delta > 0 ({status})",
-                               condition="C2", suggestion="raise degrees.value (and the multiplier degree)")
+            rejected = True
+        cause = "every candidate was rejected by the exact verifier" if rejected or last is None else describe(last)
+        return InfeasibleError(f"C2 (performance) fails for the initial policy even with delta > 0: {cause}",
+                               condition="C2", suggestion=suggestion(last, "degrees.value (and the multiplier degree)"))
 
     def _iteration(self, i: int, prev: Iterate) -> Iterate | None:
         """Steps 1-2 once: improvement candidates, then the evaluation of the first that certifies.
@@ -204,10 +206,11 @@ class Synthesis(ImprovementStep, EvaluationStep):
                 condition="C4", suggestion="raise degrees.safe_input or degrees.barrier")
         # the largest safe set first with delta = 0; then delta > 0 on the last candidate
         attempts = [(c, False) for c in reversed(cands)] + [(cands[-1], True)]
-        status = "infeasible"
+        last: _Step | None = None
+        rejected = False
         for (u, us, hc, Zc, recs, inter), relax in attempts:
             ev = self.evaluate_monotone(u, hc, V, allow_delta=relax)
-            status = ev.status
+            last = ev
             if not ev.ok:
                 continue
             if relax:
@@ -227,11 +230,24 @@ class Synthesis(ImprovementStep, EvaluationStep):
                          recs + ev.records, us, ev.values.get("notes", []), {"total": time.perf_counter() - t1})
             if self._emit(it):
                 return it
-            status = "rejected by the exact verifier"
+            if any(r.kind == "C3" for r in ev.records):
+                # the face that C3 with C2 implies (e.g. V = V_prev on a monomial) can be empty in exact
+                # arithmetic although it is not in floats: evaluate once more without C3
+                ev2 = self.evaluate(u, hc, V, allow_delta=relax, use_c3=False)
+                if ev2.ok and ev2.values["delta"] <= prev.delta and self.int_box(ev2.values["V"]) <= prev.int_V:
+                    V2 = ev2.values["V"]
+                    it = Iterate(i, u, hc, Zc, V2, ev2.values["delta"], self.int_box(V2), inter,
+                                 safe_set_size(hc, self.P), recs + ev2.records, us,
+                                 ["C3 (V <= V_prev) not provable exactly on the face it implies: evaluated without it"],
+                                 {"total": time.perf_counter() - t1})
+                    if self._emit(it):
+                        return it
+            rejected = True
+        cause = "every candidate was rejected by the exact verifier" if rejected or last is None else describe(last)
         raise InfeasibleError(
-            f"iteration {i}: policy evaluation failed even with delta > 0 ({status}); "
+            f"iteration {i}: policy evaluation failed even with delta > 0 ({cause}); "
             f"kept the {len(self._iterates)} certified iterate(s)",
-            condition="C2", suggestion="raise degrees.value")
+            condition="C2", suggestion=suggestion(last, "degrees.value"))
 
 
 def lqr_policy(problem: Problem) -> list[Poly]:

@@ -1,0 +1,243 @@
+"""Forced zeros and partial facial reduction of an SOS program (before it is solved).
+
+The program's equality rows ``c + E x = 0`` and inequality rows ``c_l + L x <= 0`` act on the free
+coefficients and on the upper triangles of the PSD Gram blocks. Two stages find Gram monomials that every
+feasible point must give a zero diagonal entry (their row and column of Q are then zero, and the monomial
+is dropped from the basis: a coordinate face, so the certificate stores the reduced basis and the verifier
+needs no new trust):
+
+1. **forced zeros**: a row with a single unknown fixes it (e.g. a monomial that no pair of basis monomials
+   produces fixes a free coefficient, then a diagonal Gram entry); rows that involve free coefficients only
+   fix every coefficient they determine. A Gram diagonal fixed at zero removes its monomial; repeat.
+2. **diagonal facial reduction** (Permenter & Parrilo 2018, the 'd' approximation): one LP per round finds
+   ``y`` (free) and ``z >= 0`` with ``E'y + L'z`` zero on the free coefficients and nonnegative diagonal on the
+   Gram blocks, and ``c'y + c_l'z >= 0``; every feasible point then has ``<D, Q> = 0``, so each monomial with
+   ``D_ii > 0`` is removed. ``c'y + c_l'z > 0`` is a certificate of infeasibility.
+
+The equality rows must be free of margins (a margin is applied on the reduced basis afterwards).
+This module knows nothing of control.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+#: monomials removed per stage, in this order
+STAGES = ("forced", "diagonal")
+
+_ZERO = 1e-12  # a value fixed by the rows below this (relative to the row's scale) is a zero
+_LP_D = 1e-7  # an LP diagonal above this (of at most 1) certifies a zero
+
+
+@dataclass
+class Reduction:
+    """What the reduction found: the kept indices of each Gram block, the fixed coefficients, the counts."""
+
+    keep: dict[int, np.ndarray]
+    fixed: dict[int, dict[int, float]] = field(default_factory=dict)  # vec block -> {index: forced value}
+    removed: dict[str, int] = field(default_factory=lambda: {s: 0 for s in STAGES})
+    rounds: int = 0
+    infeasible: str = ""  # why the program is infeasible, when the reduction proved it
+
+
+def _tri(k: int) -> tuple[np.ndarray, np.ndarray]:
+    cols = np.concatenate([np.full(j + 1, j) for j in range(k)]) if k else np.zeros(0, dtype=int)
+    rows = np.concatenate([np.arange(j + 1) for j in range(k)]) if k else np.zeros(0, dtype=int)
+    return rows, cols
+
+
+class _Columns:
+    """The columns of the program: free coefficients and the Gram triangles, with what is still active."""
+
+    def __init__(self, blocks: list[tuple[str, int]], offsets: list[int], n: int) -> None:
+        self.n = n
+        self.blk = np.full(n, -1)
+        self.i = np.full(n, -1)
+        self.j = np.full(n, -1)
+        self.psd = np.zeros(n, dtype=bool)
+        self.sizes = {}
+        for b, ((kind, size), off) in enumerate(zip(blocks, offsets, strict=True)):
+            if kind == "psd":
+                r, c = _tri(size)
+                sl = slice(off, off + r.size)
+                self.psd[sl] = True
+                self.i[sl], self.j[sl] = r, c
+                self.sizes[b] = size
+            else:
+                sl = slice(off, off + size)
+                self.i[sl] = np.arange(size)
+            self.blk[sl] = b
+        self.diag = self.psd & (self.i == self.j)
+        self.active = np.ones(n, dtype=bool)
+        self.fixed = np.zeros(n, dtype=bool)
+        self.value = np.zeros(n)
+
+    def remove(self, cols: np.ndarray) -> int:
+        """Drop the monomials of these diagonal columns (their whole row and column of Q)."""
+        count = 0
+        for col in np.unique(cols):
+            b, i = self.blk[col], self.i[col]
+            sel = (self.blk == b) & self.psd & ((self.i == i) | (self.j == i)) & self.active
+            if self.active[col]:
+                count += 1
+            self.active[sel] = False
+            self.fixed[sel] = False
+            self.value[sel] = 0.0
+        return count
+
+    def keep(self) -> dict[int, np.ndarray]:
+        out = {}
+        for b, k in self.sizes.items():
+            d = self.diag & (self.blk == b)
+            idx = self.i[d & self.active]
+            out[b] = np.sort(idx[idx < k])
+        return out
+
+
+def _row_scale(E: sp.csr_matrix, c: np.ndarray) -> np.ndarray:
+    a = np.asarray(abs(E).max(axis=1).todense()).reshape(-1) if E.shape[1] else np.zeros(E.shape[0])
+    return np.maximum(a, np.abs(c))
+
+
+def _propagate(E: sp.csr_matrix, c: np.ndarray, cols: _Columns, red: Reduction) -> int:
+    """Stage 1 to a fixpoint; returns the number of monomials removed."""
+    removed = 0
+    scale = np.maximum(_row_scale(E, c), 1e-300)
+    for _ in range(200):
+        free = cols.active & ~cols.fixed
+        resid = c + E[:, cols.fixed] @ cols.value[cols.fixed] if cols.fixed.any() else c.copy()
+        Eu = E[:, free].tocsr()
+        Eu.eliminate_zeros()
+        nnz = np.diff(Eu.indptr)
+        bad = (nnz == 0) & (np.abs(resid) > 1e-9 * scale)
+        if bad.any():
+            red.infeasible = f"{int(bad.sum())} equality row(s) cannot hold (forced-zero propagation)"
+            return removed
+        free_idx = np.nonzero(free)[0]
+        new: dict[int, float] = {}
+        for r in np.nonzero(nnz == 1)[0]:
+            a = Eu.data[Eu.indptr[r]]
+            col = int(free_idx[Eu.indices[Eu.indptr[r]]])
+            v = -resid[r] / a
+            if abs(v) * abs(a) <= _ZERO * scale[r]:
+                v = 0.0
+            new.setdefault(col, v)
+        new.update(_determined(Eu, resid, scale, free_idx, cols, new))
+        if not new:
+            break
+        zero_diag = []
+        for col, v in new.items():
+            if cols.diag[col]:
+                if v < -1e-9:
+                    red.infeasible = "a diagonal Gram entry is forced negative (forced-zero propagation)"
+                    return removed
+                if v == 0.0:
+                    zero_diag.append(col)
+                    continue
+            cols.fixed[col] = True
+            cols.value[col] = v
+        if zero_diag:
+            removed += cols.remove(np.array(zero_diag))
+    return removed
+
+
+def _determined(Eu: sp.csr_matrix, resid: np.ndarray, scale: np.ndarray, free_idx: np.ndarray, cols: _Columns,
+                skip: dict[int, float]) -> dict[int, float]:
+    """Free coefficients that the rows involving free coefficients only determine (null-space test)."""
+    is_free_coef = ~cols.psd[free_idx]
+    touches_psd = np.asarray(Eu[:, ~is_free_coef].getnnz(axis=1)).reshape(-1) > 0 if (~is_free_coef).any() \
+        else np.zeros(Eu.shape[0], dtype=bool)
+    rows = np.nonzero(~touches_psd & (np.diff(Eu.indptr) > 1))[0]
+    if rows.size == 0:
+        return {}
+    sub = Eu[rows][:, is_free_coef]
+    used = np.nonzero(np.asarray(sub.getnnz(axis=0)).reshape(-1) > 0)[0]
+    if used.size == 0 or used.size > 1500 or rows.size > 3000:
+        return {}
+    A = sub[:, used].toarray() / scale[rows, None]
+    b = -resid[rows] / scale[rows]
+    U, s, Vt = np.linalg.svd(A, full_matrices=True)
+    rank = int((s > 1e-10 * max(s.max(), 1e-300)).sum())
+    null = Vt[rank:]
+    det = np.linalg.norm(null, axis=0) < 1e-9 if null.size else np.ones(used.size, dtype=bool)
+    if not det.any():
+        return {}
+    x = np.linalg.lstsq(A, b, rcond=None)[0]
+    out = {}
+    for k in np.nonzero(det)[0]:
+        col = int(free_idx[np.nonzero(is_free_coef)[0][used[k]]])
+        if col in skip:
+            continue
+        v = float(x[k])
+        out[col] = 0.0 if abs(v) <= 1e-12 * max(1.0, float(np.abs(x).max())) else v
+    return out
+
+
+def _diagonal_lp(E: sp.csr_matrix, c: np.ndarray, L: sp.csr_matrix, cl: np.ndarray, cols: _Columns,
+                 red: Reduction) -> np.ndarray:
+    """Stage 2, one round: the diagonal columns the LP certifies as zero."""
+    from scipy.optimize import linprog
+
+    free = cols.active & ~cols.fixed
+    if not (free & cols.diag).any():
+        return np.zeros(0, dtype=int)
+    ce = c + (E[:, cols.fixed] @ cols.value[cols.fixed] if cols.fixed.any() else 0.0)
+    cll = cl + (L[:, cols.fixed] @ cols.value[cols.fixed] if cols.fixed.any() and L.shape[0] else 0.0)
+    W = sp.hstack([E[:, free].T, L[:, free].T]).tocsr() if L.shape[0] else E[:, free].T.tocsr()
+    me, ml = E.shape[0], L.shape[0]
+    # only rows that touch an active diagonal matter; drop columns of W (rows of E) that touch nothing
+    is_diag = cols.diag[free]
+    A_eq = W[~is_diag]
+    A_d = W[is_diag]
+    cost = -np.asarray(A_d.sum(axis=0)).reshape(-1)
+    A_ub = sp.vstack([A_d, -A_d, sp.csr_matrix(-np.concatenate([ce, cll]).reshape(1, -1))]).tocsr()
+    b_ub = np.concatenate([np.ones(A_d.shape[0]), np.zeros(A_d.shape[0]), [0.0]])
+    bounds = [(-1e4, 1e4)] * me + [(0, 1e4)] * ml
+    res = linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq if A_eq.shape[0] else None,
+                  b_eq=np.zeros(A_eq.shape[0]) if A_eq.shape[0] else None, bounds=bounds, method="highs")
+    if res.status != 0 or res.x is None:
+        return np.zeros(0, dtype=int)
+    yz = res.x
+    d = A_d @ yz
+    gap = -float(np.concatenate([ce, cll]) @ yz)  # <D, Q> <= gap for every feasible point
+    if d.max(initial=0.0) <= _LP_D:
+        return np.zeros(0, dtype=int)
+    if gap < -1e-7:
+        red.infeasible = f"a diagonally-PSD combination of the rows is negative ({gap:.3g}): infeasible"
+    return np.nonzero(free)[0][is_diag][d > _LP_D]
+
+
+def reduce_program(blocks: list[tuple[str, int]], offsets: list[int], n: int, E: sp.csr_matrix, c: np.ndarray,
+                   L: sp.csr_matrix, cl: np.ndarray, max_rounds: int = 8) -> Reduction:
+    """Forced zeros, then diagonal facial reduction, repeated until neither finds more.
+
+    Parameters
+    ----------
+    blocks, offsets, n
+        The program's blocks (``("vec", size)`` or ``("psd", k)``) and their column offsets in ``x``; a PSD block's
+        columns are its upper triangle in column-major order.
+    E, c
+        Equality rows ``c + E x = 0`` (without margins).
+    L, cl
+        Inequality rows ``cl + L x <= 0``.
+    """
+    E = sp.csr_matrix(E)
+    L = sp.csr_matrix(L) if L is not None else sp.csr_matrix((0, n))
+    cols = _Columns(blocks, offsets, n)
+    red = Reduction(keep={})
+    for rnd in range(max_rounds):
+        red.rounds = rnd + 1
+        red.removed["forced"] += _propagate(E, c, cols, red)
+        if red.infeasible:
+            break
+        drop = _diagonal_lp(E, c, L, cl, cols, red)
+        if red.infeasible or drop.size == 0:
+            break
+        red.removed["diagonal"] += cols.remove(drop)
+    red.keep = cols.keep()
+    for col in np.nonzero(cols.fixed & ~cols.psd)[0]:
+        red.fixed.setdefault(int(cols.blk[col]), {})[int(cols.i[col])] = float(cols.value[col])
+    return red

@@ -1,5 +1,7 @@
 """Corpus timing: per problem, the wall time split (formulate / solve / verify / simulate / other) and the
-ratio total / solver time (how much of the time is spent outside the SDP solver).
+ratio total / solver time (how much of the time is spent outside the SDP solver); then, per problem, the Gram
+monomials removed by each reduction stage (forced zeros, diagonal facial reduction; summed over every SOS program
+of the run) and the number of retries.
 
     .venv/bin/python benchmarks/corpus.py [--profile quick|full] [--jobs N] [--dir problems] [--out DIR]
     .venv/bin/python benchmarks/corpus.py --from results/batch/summary.json   # no re-run
@@ -12,12 +14,14 @@ safepi_cli.batch.run_batch (one worker process per problem).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from safepi_cli.batch import load_summary, run_batch  # noqa: E402
+from safepi_cli.facial import STAGES  # noqa: E402
 
 
 def table(rows: list[dict]) -> str:
@@ -43,6 +47,25 @@ def table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def reductions(rows: list[dict]) -> str:
+    """Per problem: status, int V, monomials removed per reduction stage, retries (from each result file)."""
+    head = f"{'problem':<22} {'status':<14} {'int_V':>12} " + " ".join(f"{'rm_' + s:>12}" for s in STAGES) + \
+        f" {'retries':>8} {'programs':>8}"
+    out = [head, "-" * len(head)]
+    for r in rows:
+        tm: dict = {}
+        try:
+            tm = json.loads(Path(r["result"]).read_text(encoding="utf-8")).get("timing") or {}
+        except (KeyError, OSError, ValueError):
+            pass
+        iv = r.get("int_V")
+        ivs = f"{iv:.6g}" if iv is not None else "-"
+        out.append(f"{r['problem']:<22} {str(r.get('status')):<14} {ivs:>12} "
+                   + " ".join(f"{str(tm.get('removed_' + s, '-')):>12}" for s in STAGES)
+                   + f" {str(tm.get('retries', '-')):>8} {str(tm.get('programs', '-')):>8}")
+    return "\n".join(out)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dir", default="problems")
@@ -58,6 +81,8 @@ def main() -> int:
         rows = res.rows
         print(f"corpus wall time (parallel, {a.jobs} jobs): {res.wall:.1f} s")
     print(table(rows))
+    print()
+    print(reductions(rows))
     return 0
 
 

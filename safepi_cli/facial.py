@@ -21,6 +21,7 @@ This module knows nothing of control.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 import scipy.sparse as sp
@@ -41,6 +42,37 @@ class Reduction:
     removed: dict[str, int] = field(default_factory=lambda: {s: 0 for s in STAGES})
     rounds: int = 0
     infeasible: str = ""  # why the program is infeasible, when the reduction proved it
+    # rows left with no Gram entry: ``c_pure + E_pure theta = 0`` on free coefficients (block, index) only
+    E_pure: sp.csr_matrix | None = None
+    c_pure: np.ndarray | None = None
+    pure_cols: list[tuple[int, int]] = field(default_factory=list)
+
+    def snap(self, values: dict[int, np.ndarray]) -> int:
+        """Make the rows left without Gram entries hold exactly (rational elimination on the solver's values).
+
+        The free coefficients that a row-reduced echelon form leaves free keep their (binary) values; the
+        pivots are solved exactly and stored as the nearest floats (exact when binary). Returns the number
+        of coefficients changed; an inconsistent system (float noise) is left alone.
+        """
+        if self.E_pure is None or not self.pure_cols:
+            return 0
+        theta = [Fraction(float(values[b][i])) for b, i in self.pure_cols]
+        A = self.E_pure.toarray()
+        rows = [[Fraction(float(v)) for v in A[r]] + [Fraction(float(-self.c_pure[r]))] for r in range(A.shape[0])]
+        piv = _rref(rows, len(theta))
+        if piv is None:
+            return 0
+        changed = 0
+        for r, col in piv:
+            row = rows[r]
+            val = row[-1] - sum((row[j] * theta[j] for j in range(len(theta)) if j != col and row[j]), Fraction(0))
+            b, i = self.pure_cols[col]
+            new = float(val)
+            if new != values[b][i]:
+                changed += 1
+            values[b][i] = new
+            theta[col] = Fraction(new)
+        return changed
 
 
 def _tri(k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -210,6 +242,50 @@ def _diagonal_lp(E: sp.csr_matrix, c: np.ndarray, L: sp.csr_matrix, cl: np.ndarr
     return np.nonzero(free)[0][is_diag][d > _LP_D]
 
 
+def _rref(rows: list[list[Fraction]], ncols: int) -> list[tuple[int, int]] | None:
+    """Exact reduced row echelon form in place; the (row, pivot column) pairs, None when inconsistent."""
+    piv: list[tuple[int, int]] = []
+    r = 0
+    for col in range(ncols):
+        k = next((i for i in range(r, len(rows)) if rows[i][col] != 0), None)
+        if k is None:
+            continue
+        rows[r], rows[k] = rows[k], rows[r]
+        inv = 1 / rows[r][col]
+        rows[r] = [v * inv for v in rows[r]]
+        for i in range(len(rows)):
+            if i != r and rows[i][col] != 0:
+                f = rows[i][col]
+                rows[i] = [a - f * b for a, b in zip(rows[i], rows[r], strict=True)]
+        piv.append((r, col))
+        r += 1
+        if r == len(rows):
+            break
+    if any(row[-1] != 0 and not any(row[:-1]) for row in rows[r:]):
+        return None
+    return piv
+
+
+def _pure(E: sp.csr_matrix, c: np.ndarray, cols: _Columns, red: Reduction) -> None:
+    """Rows with no active Gram entry left: equations on free coefficients that must hold exactly."""
+    gram = cols.psd & cols.active
+    touches = np.asarray(E[:, gram].getnnz(axis=1)).reshape(-1) > 0 if gram.any() else np.zeros(E.shape[0], bool)
+    freec = ~cols.psd & ~cols.fixed
+    Ef = E[:, freec].tocsr()
+    rows = np.nonzero(~touches & (np.diff(Ef.indptr) > 0))[0]
+    if rows.size == 0 or rows.size > 400:
+        return
+    sub = Ef[rows]
+    used = np.nonzero(np.asarray(sub.getnnz(axis=0)).reshape(-1) > 0)[0]
+    if used.size > 300:
+        return
+    idx = np.nonzero(freec)[0][used]
+    fixed_part = E[rows][:, cols.fixed] @ cols.value[cols.fixed] if cols.fixed.any() else 0.0
+    red.E_pure = sub[:, used].tocsr()
+    red.c_pure = c[rows] + fixed_part
+    red.pure_cols = [(int(cols.blk[j]), int(cols.i[j])) for j in idx]
+
+
 def reduce_program(blocks: list[tuple[str, int]], offsets: list[int], n: int, E: sp.csr_matrix, c: np.ndarray,
                    L: sp.csr_matrix, cl: np.ndarray, max_rounds: int = 8) -> Reduction:
     """Forced zeros, then diagonal facial reduction, repeated until neither finds more.
@@ -238,6 +314,8 @@ def reduce_program(blocks: list[tuple[str, int]], offsets: list[int], n: int, E:
             break
         red.removed["diagonal"] += cols.remove(drop)
     red.keep = cols.keep()
+    if not red.infeasible:
+        _pure(E, c, cols, red)
     for col in np.nonzero(cols.fixed & ~cols.psd)[0]:
         red.fixed.setdefault(int(cols.blk[col]), {})[int(cols.i[col])] = float(cols.value[col])
     return red

@@ -88,13 +88,18 @@ class _Builder:
         self.mult_deg = problem.degrees.multiplier
         self.settings = _solver_settings(self.o.solver)
         self.margin_scale = 1.0
+        self.reduce = False
         self.stats: dict[str, float] = {"programs": 0, "formulate": 0.0, "compile": 0.0, "solve": 0.0, "retries": 0,
-                                        **{f"removed_{s}": 0 for s in STAGES}}
+                                        **{f"removed_{s}": 0 for s in STAGES}, "forced_coefficients": 0}
 
     # ------------------------------------------------------------ pieces
     def program(self) -> SOSProgram:
-        """A new SOS program; margins are measured in the problem's original coordinates."""
-        return SOSProgram(self.names, margin_metric=self.P.state_scale)
+        """A new SOS program; margins are measured in the problem's original coordinates.
+
+        The reduction (forced zeros, facial reduction) runs on the retries of :func:`robust` only: a program
+        that solves with margins on its Newton bases does not pay for it.
+        """
+        return SOSProgram(self.names, margin_metric=self.P.state_scale, reduce=self.reduce)
 
     def margin(self, p: AffinePoly, floor: float = 1.0) -> float:
         """Strictness of a Gram block, relative to the fixed part of its polynomial (at least ``floor``)."""
@@ -128,6 +133,7 @@ class _Builder:
             for stage, k in res.reduction.items():
                 if stage in STAGES:
                     st[f"removed_{stage}"] = st.get(f"removed_{stage}", 0) + k
+            st["forced_coefficients"] = st.get("forced_coefficients", 0) + res.reduction.get("fixed", 0)
         return res
 
     def record(self, kind: str, name: str, claim: str, res: SOSResult, key: str, mults: dict[str, str],
@@ -217,6 +223,7 @@ def _solver_settings(solver: str) -> dict[str, Any]:
 # ---------------------------------------------------------------- the steps
 
 MARGIN_SCALES = (1.0, 30.0, 900.0)
+FACIAL_REDUCTION = True  # the retries of robust solve the reduced program (off only to show it is needed)
 
 
 def _sound(res: SOSResult, strict: bool = True, every_block: bool = False) -> bool:
@@ -239,24 +246,28 @@ def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
 
     - solved, but a margin does not survive projection (the answer is accurate): larger margins;
     - infeasible *with* margins (the usual cause: the margin itself), an inaccurate answer, or a numerical
-      failure: the margin-free solve on the reduced bases, kept when every block stays positive definite
-      after projection (the pipeline then checks it exactly).
+      failure: the reduced program (forced zeros, facial reduction) with margins, then without them, kept
+      when every block stays positive definite after projection (the pipeline then checks it exactly).
 
     A step that still fails says why (``cause``): ``infeasible`` (the margin-free program is infeasible:
     the solver's or the reduction's certificate), ``no_interior`` (a margin-free point exists but lies on
     the boundary of the cone; ``detail`` names the face) or ``numerical``.
     """
 
-    def attempt(self: StepContext, scale: float, args: Any, kwargs: Any) -> _Step:
-        self.B.margin_scale = scale
+    def attempt(self: StepContext, scale: float, args: Any, kwargs: Any, reduce: bool = False) -> _Step:
+        self.B.margin_scale, self.B.reduce = scale, reduce and FACIAL_REDUCTION
         try:
             return step(self, *args, **kwargs)
         finally:
-            self.B.margin_scale = 1.0
+            self.B.margin_scale, self.B.reduce = 1.0, False
 
     def margin_free(self: StepContext, first: _Step, args: Any, kwargs: Any) -> _Step:
-        self.B.stats["retries"] = self.B.stats.get("retries", 0) + 1
-        st = attempt(self, 0.0, args, kwargs)
+        # first the reduced program with margins (on a face with interior they are harmless), then without
+        self.B.stats["retries"] = self.B.stats.get("retries", 0) + 2
+        st = attempt(self, MARGIN_SCALES[0], args, kwargs, reduce=True)
+        if st.ok and (st.result is None or _sound(st.result)):
+            return st
+        st = attempt(self, 0.0, args, kwargs, reduce=True)
         if st.ok and (st.result is None or _sound(st.result, strict=False, every_block=True)):
             return st
         if st.ok:

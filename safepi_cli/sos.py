@@ -718,6 +718,7 @@ class SOSProgram:
             for k, fixed in red.fixed.items():
                 for i, v in fixed.items():
                     res.values[k][i] = v
+            red.snap(res.values)  # the equations the face implies hold exactly
         res.objective = float(data["q"] @ x + 0.5 * x @ (data["P"] @ x)) + data["const"]
         for c in self._sos:
             if c.block is None:

@@ -1,0 +1,76 @@
+"""Forced zeros and diagonal facial reduction in the SOS layer (issue 9, item 1): known faces, exact certificates."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from safepi_cli.expr import parse_poly
+from safepi_cli.poly import Poly
+from safepi_cli.sos import AffinePoly, SOSProgram
+from safepi_cli.verify import prove_gram
+
+XY = ("x", "y")
+
+
+def _decision_poly(prog: SOSProgram, fixed: str, terms: dict[tuple[int, int], float]) -> tuple[AffinePoly, AffinePoly]:
+    """``fixed + c * sum_t w_t x^t`` with one free scalar c."""
+    c = prog.new_scalar("c")
+    p = AffinePoly.from_poly(parse_poly(fixed, XY))
+    for e, w in terms.items():
+        p = p + c * Poly(XY, np.array([e]), np.array([w]))
+    return p, c
+
+
+def _forced_zero_program(reduce: bool) -> tuple[SOSProgram, AffinePoly, AffinePoly]:
+    """p = c x^4 + (c/2) x^5 y + y^2: no pair of the Newton basis {x^2, y} gives x^5 y, so c = 0 is forced,
+    then Q[x^2, x^2] = 0: with a Gram margin the program is infeasible; on the face it is y^2 = y * 1 * y."""
+    prog = SOSProgram(XY, reduce=reduce)
+    p, c = _decision_poly(prog, "y**2", {(4, 0): 1.0, (5, 1): 0.5})
+    basis = prog.add_sos(p, "p", margin=1e-3)
+    assert basis.tolist() == [[0, 1], [2, 0]]  # the support-based Newton basis keeps x^2
+    return prog, p, c
+
+
+def test_forced_zero_infeasible_with_margin_feasible_after_reduction() -> None:
+    prog, _, _ = _forced_zero_program(reduce=False)
+    assert prog.solve().status == "infeasible"
+    prog, p, c = _forced_zero_program(reduce=True)
+    res = prog.solve()
+    assert res.status == "optimal"
+    assert res.reduction["forced"] == 1 and res.reduction["diagonal"] == 0
+    g = res.grams["p"]
+    assert g.basis.tolist() == [[0, 1]] and g.removed == 1
+    assert res.scalar(c) == 0.0  # forced, hence snapped exactly
+    value = res.value(p)
+    assert {k: v for k, v in value.as_dict().items() if v} == {(0, 2): 1.0}
+    proof = prove_gram(value, g.basis, g.gram)
+    assert proof.tier == "exact" and proof.margin == pytest.approx(1.0, abs=1e-6)
+
+
+def test_diagonal_facial_reduction_finds_a_combination() -> None:
+    """p = c x^4 - 3 c y^4 + x^2 y^2 on {x^2, xy, y^2}: the rows give Q11 = c and Q33 = -3c, so 3 Q11 + Q33 = 0
+    (no single row shows it): one LP round removes x^2 and y^2, then c = 0 is forced and p = (xy)^2."""
+    prog = SOSProgram(XY, reduce=False)
+    p, c = _decision_poly(prog, "x**2*y**2", {(4, 0): 1.0, (0, 4): -3.0})
+    prog.add_sos(p, "p", margin=1e-3)
+    assert prog.solve().status == "infeasible"
+    prog = SOSProgram(XY)
+    p, c = _decision_poly(prog, "x**2*y**2", {(4, 0): 1.0, (0, 4): -3.0})
+    prog.add_sos(p, "p", margin=1e-3)
+    res = prog.solve()
+    assert res.status == "optimal"
+    assert res.reduction["diagonal"] == 2
+    g = res.grams["p"]
+    assert g.basis.tolist() == [[1, 1]]
+    assert res.scalar(c) == 0.0
+    proof = prove_gram(res.value(p), g.basis, g.gram)
+    assert proof.tier == "exact" and proof.margin == pytest.approx(1.0, abs=1e-6)
+
+
+def test_reduction_proves_motzkin_infeasible() -> None:
+    """The Motzkin polynomial: the x^2 y^2 row fixes Q[xy, xy] = -3 < 0 (a proof, no solver needed)."""
+    prog = SOSProgram(XY)
+    prog.add_sos(parse_poly("x**4*y**2 + x**2*y**4 - 3*x**2*y**2 + 1", XY), "m")
+    res = prog.solve()
+    assert res.status == "infeasible" and "reduction" in res.message

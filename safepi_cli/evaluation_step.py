@@ -46,9 +46,15 @@ class EvaluationStep(StepContext):
             delta = prog.new_scalar("delta", nonneg=True)
             e2 = e2 + delta
         mults2: dict[str, str] = {}
+        notes: list[str] = []
         localized = o.localize and not self.trivial
+        d2 = max(e2.degree(), 0)
+        if localized and B.mdeg(d2, h.degree()) < 2:
+            # sigma_P must vanish at the origin (at x = 0, C2 reads delta - sigma_P(0) h(0)): a constant
+            # multiplier would force delta > 0, so without room for a quadratic one C2 is global
+            localized = False
+            notes.append(f"C2 global: degree {d2} leaves no room for a multiplier sigma_P that vanishes at the origin")
         if localized:
-            d2 = max(e2.degree(), 0)
             sP = B.sos_mult(prog, B.mdeg(d2, h.degree()), "C2_sigma_P", vanish=True)
             e2 = e2 - sP * h
             mults2["sigma_P"] = "C2_sigma_P"
@@ -57,7 +63,7 @@ class EvaluationStep(StepContext):
         use_c3 = use_c3 and V_prev is not None and o.monotone != "off"
         if use_c3:
             e3 = AffinePoly.from_poly(V_prev) - V
-            if o.monotone == "local" and not self.trivial:
+            if o.monotone == "local" and not self.trivial and B.mdeg(self.deg.value, h.degree()) >= 2:
                 sM = B.sos_mult(prog, B.mdeg(self.deg.value, h.degree()), "C3_sigma_M", vanish=True)
                 e3 = e3 - sM * h
                 mults3["sigma_M"] = "C3_sigma_M"
@@ -81,7 +87,7 @@ class EvaluationStep(StepContext):
         if use_c3:
             where = "on {h >= 0}" if mults3 else "everywhere"
             recs.append(B.record("C3", "C3", f"V <= V_prev {where}", res, "C3", mults3, {}))
-        return _Step(True, res.status, recs, {"V": Vp, "delta": dval}, res)
+        return _Step(True, res.status, recs, {"V": Vp, "delta": dval, "notes": notes}, res)
 
     def evaluate_monotone(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool) -> _Step:
         """E(u, h) with C3; when C3 makes it infeasible, without C3 (and say so)."""

@@ -6,6 +6,7 @@ import numpy as np
 
 from .barrier_step import BarrierStep
 from .certificate import CertRecord
+from .errors import InfeasibleError
 from .formulation import _clean
 from .poly import Poly
 
@@ -66,5 +67,14 @@ class ImprovementStep(BarrierStep):
             if prev_int is not None and abs(prev_int - inter) <= self.o.tolerance * max(abs(prev_int), 1e-12):
                 break
             prev_int = inter
+        if not out:
+            # u_safe = 0 is a feasible choice of step 2.1 whenever some barrier certifies u^p itself: search one
+            # (Lyapunov sublevel sets, constant-Z seeds) rather than stop on a boundary optimum of 2.1
+            zero = [Poly.zero(self.names) for _ in up]
+            try:
+                cands, _notes = self.barrier(Fp, "u")
+            except InfeasibleError:
+                cands = []
+            out = [(up, zero, hh, ZZ, recs, 0.0) for hh, ZZ, recs in cands]
         return out
 

@@ -68,3 +68,25 @@ def test_cubic_initial_value_is_the_closed_form(tmp_path: Path) -> None:
     got = {e: c for e, c in V0.as_dict().items() if abs(c) > 1e-9}
     assert set(got) == set(want)
     np.testing.assert_allclose([got[e] for e in want], list(want.values()), atol=1e-5)
+
+
+def test_lq_with_a_far_obstacle_matches_the_care(tmp_path: Path) -> None:
+    """Item 5: sigma_P must vanish at 0; at value degree 2 there is no room for it, so C2 is global and
+    delta = 0 is reachable. The obstacle lies outside a level set of V*: the CARE's int V is the answer."""
+    from scipy.linalg import solve_continuous_are
+
+    d = {
+        "states": ["x1", "x2"], "inputs": ["u"], "dynamics": {"x1": "x2", "x2": "2*x1 - x2 + u"},
+        "cost": {"q": "x1**2 + x2**2", "R": 1}, "initial_policy": {"u": "-6*x1 - 3*x2"},
+        "unsafe": ["(x1 - 4)**2 + (x2 - 4)**2 <= 1"], "domain": [[-1, 1], [-1, 1]],
+        "degrees": {"value": 2, "barrier": 2}, "options": {"tolerance": 1e-9, "max_iterations": 10},
+    }
+    out = solve(parse_problem(d, "lq_far", "lq_far"), tmp_path)
+    assert out.result.status == "certified", out.result.message
+    fin = out.result.final
+    assert fin.delta == 0.0 and all(it.delta == 0.0 for it in out.result.iterates)
+    P = solve_continuous_are(np.array([[0.0, 1.0], [2.0, -1.0]]), np.array([[0.0], [1.0]]), np.eye(2), np.eye(1))
+    int_care = 4.0 / 3.0 * (P[0, 0] + P[1, 1])  # int over [-1, 1]^2 of x'Px
+    assert fin.int_V == pytest.approx(int_care, rel=1e-6)
+    rep = verify_result(read_result(out.path))
+    assert rep.ok

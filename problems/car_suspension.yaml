@@ -10,13 +10,13 @@
 # Tuning: eps_V = 1e-4 (radpbook uses V - 1e-4 |x|^2 SOS), monotone off (as gadp_fault_tolerant).
 # Published: int_Omega V_i = 11768.1, 9922.31, 8541.02, 6733.99, 4711.65, 3674.88, 3484.81, 3479.39, 3479.39,
 #   3479.36 (SDPT3 reported termination codes -5/-6, "progress is bad": numerically marginal).
-# Outcome here (expected failure): the first evaluation (global C2 for u0 = 0) has no strictly feasible point.
-#   The degree-6 part of C2, -dV4/dx . e kn (x1-x3)^3 with e = [0, -1/mb, 0, 1/mw], is indefinite unless it
-#   vanishes, so every cubic monomial of the Gram basis must get a zero diagonal entry (and a quadratic V is
-#   infeasible: it would need P e = 0). Clarabel stops with NumericalError (its cost climbs towards the
-#   boundary), the margin-free retry and the SCS fallback return 'inaccurate' answers whose Gram blocks stay
-#   indefinite after projection, so safepi reports 'C2 (performance) infeasible ... (unverifiable)' rather than
-#   write an unproven certificate. The fix belongs in the SOS layer (facial reduction), not in this file.
+# Outcome here: global C2 for u0 = 0 has no strictly feasible point (the degree-6 part of C2,
+#   -dV4/dx . e kn (x1-x3)^3 with e = [0, -1/mb, 0, 1/mw], is indefinite unless it vanishes, and the face it forces
+#   is not a coordinate face: it lies along x1 - x3, so neither forced zeros nor diagonal facial reduction remove
+#   it; the failure message names it). With no unsafe set, safepi then certifies the value on a compact invariant
+#   sublevel set {h >= 0} of the linearization's Lyapunov function (C2 localized, delta = 0, exact): iterate 0 is
+#   a cost bound on that set only, so its int V is not comparable with the published (global) sequence. The first
+#   improvement would need delta > 0 on its set, so the run stops there and says so.
 name: car_suspension
 description: radpbook Ch4 Ex1 - quarter-car suspension with cubic spring, a numerical-robustness case
 states: [x1, x2, x3, x4]
@@ -36,7 +36,8 @@ degrees: {value: 4, barrier: 2, safe_input: 3}
 options: {max_iterations: 10, tolerance: 1.0e-4, monotone: 'off', eps_V: 1.0e-4}
 simulate: {horizon: 5, initial_states: [[0.5, 0, 0, 0], [0, 10, 0, 0], [0, 0, 0.5, 0]]}
 expect:
-  status: failed
-  reason: C2 (performance)
-  note: published int V not reached - C2 for u0 has no interior (see header); SCS fallback inaccurate
+  status: certified
+  tier: exact
+  delta: 0
+  note: iterate 0 certified on a compact invariant set only (global C2 has no interior); published int V not reached
   int_V_published: [11768.1, 9922.31, 8541.02, 6733.99, 4711.65, 3674.88, 3484.81, 3479.39, 3479.39, 3479.36]

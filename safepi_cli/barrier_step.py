@@ -167,6 +167,13 @@ class BarrierStep(StepContext):
                 e[i] += 1
                 e[j] += 1
                 W = W + Poly(self.names, np.array([e]), np.array([Pl[i, j]]))
+        if not self.P.unsafe:
+            # no unsafe set (a set localizing C2): the smallest level whose set holds the domain, and smaller ones
+            lo = np.array([a for a, _ in self.P.domain])
+            hi = np.array([b for _, b in self.P.domain])
+            corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi)])).reshape(self.n, -1).T
+            level = float(np.max(np.einsum("ki,ij,kj->k", corners, Pl, corners)))
+            return [Poly.constant(self.names, 1.0) - W / (level * 0.35 ** k) for k in range(self.o.barrier_rounds + 2)]
         # largest level c with W >= c on every unsafe set (one SOS program)
         prog = self.B.program()
         c = prog.new_scalar("c", nonneg=True)
@@ -257,6 +264,19 @@ class BarrierStep(StepContext):
             h, Z, area = hs.values["h"], zs.values["Z"], area_new
             out.append((h, Z, hs.records))
         return out, notes
+
+    def local_sets(self, F: list[Poly], u_desc: str) -> list[tuple[Poly, Poly, list[CertRecord]]]:
+        """Compact invariant sublevel sets of the linearization's Lyapunov function (no unsafe set: they only
+        localize C2), smallest first: every level whose C4 (and C6) certifies."""
+        out = []
+        for cand in self.initial_barrier_guess(F):
+            zs = self.z_step(cand, F)
+            if not zs.ok:
+                continue
+            fb = self.fixed_barrier_records(cand)
+            if fb.ok:
+                out.append((cand, zs.values["Z"], [self.c4_record(zs, u_desc)] + fb.records))
+        return out[::-1]
 
     def constant_z_seeds(self, F: list[Poly], u_desc: str) -> list[tuple[Poly, Poly, list[CertRecord], float]]:
         """h steps with a constant Z = z for z in :data:`Z_SEEDS`: bounded sets first, then any set (degree 2).

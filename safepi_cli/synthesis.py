@@ -99,6 +99,17 @@ class Synthesis(ImprovementStep, EvaluationStep):
                 condition="C2", suggestion="give a stabilizing initial_policy, or omit it to start from LQR")
             return self._result("failed", str(exc), source, exc)
         failure = self._certify_initial(u0)
+        if failure is not None and self.trivial and self.o.localize:
+            # no unsafe set, and global C2 fails: certify the value on a compact invariant set instead
+            self.trivial = False
+            local = self._certify_initial(u0, local=True)
+            if local is None:
+                self._notes.append(
+                    f"global C2 failed ({_short(failure)}): the value is certified on a compact invariant sublevel set "
+                    "{h >= 0} instead (DESIGN.md section 2); every cost bound holds on that set only")
+            else:
+                self.trivial = True
+            failure = local if local is None else failure
         if failure is not None:
             return self._result("failed", str(failure), source, failure)
         message = f"stopped at max_iterations = {self.o.max_iterations}"
@@ -152,12 +163,21 @@ class Synthesis(ImprovementStep, EvaluationStep):
                               suggestion="raise degrees.barrier")
         return self._result("failed", str(exc), "none", exc)
 
-    def _certify_initial(self, u0: list[Poly]) -> InfeasibleError | None:
-        """Step 0: barrier B(u0), then evaluation E(u0, h0) on the largest set where delta = 0 works."""
+    def _certify_initial(self, u0: list[Poly], local: bool = False) -> InfeasibleError | None:
+        """Step 0: barrier B(u0), then evaluation E(u0, h0) on the largest set where delta = 0 works.
+
+        ``local``: no unsafe set, but C2 is localized to compact invariant sublevel sets (largest first).
+        """
         t0 = time.perf_counter()
         try:
             if self.trivial:
                 bcands, bn = [(self.trivial_h(), Poly.zero(self.names), [])], ["no unsafe sets: h = 1, C2/C4 global"]
+            elif local:
+                bcands = self.local_sets(self.P.closed_loop(u0), "u0")
+                bn = ["no unsafe sets, global C2 failed: C2 localized to a compact invariant set {h >= 0}"]
+                if not bcands:
+                    return InfeasibleError("no compact invariant sublevel set of the linearization's Lyapunov "
+                                           "function certifies C4 for u0", condition="C4")
             else:
                 bcands, bn = self.barrier(self.P.closed_loop(u0), "u0")
         except InfeasibleError as exc:
@@ -248,6 +268,11 @@ class Synthesis(ImprovementStep, EvaluationStep):
             f"iteration {i}: policy evaluation failed even with delta > 0 ({cause}); "
             f"kept the {len(self._iterates)} certified iterate(s)",
             condition="C2", suggestion=suggestion(last, "degrees.value"))
+
+
+def _short(exc: InfeasibleError) -> str:
+    text = str(exc)
+    return "no interior: no strictly feasible point" if "no interior" in text else text.split(";")[0]
 
 
 def lqr_policy(problem: Problem) -> list[Poly]:

@@ -167,7 +167,7 @@ class _Builder:
     def s_procedure(self, prog: SOSProgram, expr: AffinePoly, polys: tuple[Poly, ...], h_deg: int,
                     prefix: str) -> tuple[AffinePoly, dict[str, str]]:
         """``expr - sum_k s_k g_k`` over the set's generators (products only up to the degree of h)."""
-        top = max([h_deg] + [p.degree() for p in polys])
+        top = max([h_deg + h_deg % 2] + [p.degree() for p in polys])  # an odd h: the products reach even degree
         mults: dict[str, str] = {}
         for k, gk in enumerate(generators(polys)):
             if gk.degree() > top:

@@ -363,6 +363,10 @@ class _Ctx:
             raise self.err("degrees.value", "must be at least 2")
         if deg.barrier < 1:
             raise self.err("degrees.barrier", "must be at least 1")
+        if deg.barrier > 1 and deg.barrier % 2:
+            raise self.err("degrees.barrier", f"{deg.barrier} is odd: the top-degree terms of an odd h cannot be "
+                           "certified (C4 with the alternation's Z has odd degree and forces them to zero); use "
+                           f"{deg.barrier - 1} or {deg.barrier + 1}")
         return deg
 
     def options(self, d: dict) -> Options:

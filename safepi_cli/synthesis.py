@@ -131,6 +131,11 @@ class Synthesis(ImprovementStep, EvaluationStep):
         return self._result("certified", message, source)
 
     def _result(self, status: str, message: str, source: str, failure: InfeasibleError | None = None) -> SynthesisResult:
+        fin = self._iterates[-1] if self._iterates else None
+        if fin is not None and self.P.unsafe and fin.h.degree() != self.deg.barrier:
+            # never a different degree silently
+            message += (f"; the certified barrier has degree {fin.h.degree()}, not the requested degrees.barrier = "
+                        f"{self.deg.barrier} (no certificate of that degree was found)")
         return SynthesisResult(self._iterates, status, message, self._notes, source, failure)
 
     def _emit(self, it: Iterate) -> bool:

@@ -147,6 +147,7 @@ def _bad(tmp_path: Path, mutate) -> tuple[int, str]:
         (lambda d: d["dynamics"].__setitem__("x2", "__import__('os').system('touch HACKED')"), "not allowed"),
         (lambda d: d["options"].__setitem__("monotone", "sometimes"), "options.monotone"),
         (lambda d: d["unsafe"].append("x1 + "), "unsafe[3]"),
+        (lambda d: d["degrees"].__setitem__("barrier", 3), "degrees.barrier"),  # odd: rejected, not lowered
     ],
 )
 def test_bad_input_exit_2(tmp_path: Path, mutate, needle: str) -> None:

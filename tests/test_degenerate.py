@@ -52,11 +52,14 @@ def test_converse_hjb_needs_the_reduction(d: dict, vstar: dict, stat: str, tmp_p
     assert out.result.stats[stat] > 0
     rep = verify_result(read_result(out.path))
     assert rep.ok and {c.tier for c in rep.checks} == {"exact"}
-    # the same problem without the reduction: no certificate, and the message says why (not "infeasible")
+    assert out.result.final.h.degree() == 0  # a global certificate: no localizing set was needed
+    # the same problem without the reduction: no global certificate, and the text says why (not "infeasible");
+    # at most a value localized to a compact invariant set (item 6)
     monkeypatch.setattr(formulation, "FACIAL_REDUCTION", False)
     off = solve(parse_problem(d, "hjb", "hjb"), tmp_path / "off")
-    assert off.result.status == "failed"
-    assert "no interior" in off.result.message and "infeasible (" not in off.result.message
+    text = off.result.message + " ".join(off.result.notes)
+    assert "no interior" in text and "infeasible (" not in text
+    assert off.result.status == "failed" or off.result.final.h.degree() > 0
 
 
 def test_cubic_initial_value_is_the_closed_form(tmp_path: Path) -> None:

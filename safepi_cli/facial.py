@@ -1,7 +1,7 @@
 """Forced zeros and partial facial reduction of an SOS program (before it is solved).
 
 The program's equality rows ``c + E x = 0`` and inequality rows ``c_l + L x <= 0`` act on the free
-coefficients and on the upper triangles of the PSD Gram blocks. Two stages find Gram monomials that every
+coefficients and on the upper triangles of the PSD Gram blocks. Three stages find Gram monomials that every
 feasible point must give a zero diagonal entry (their row and column of Q are then zero, and the monomial
 is dropped from the basis: a coordinate face, so the certificate stores the reduced basis and the verifier
 needs no new trust):
@@ -13,6 +13,10 @@ needs no new trust):
    ``y`` (free) and ``z >= 0`` with ``E'y + L'z`` zero on the free coefficients and nonnegative diagonal on the
    Gram blocks, and ``c'y + c_l'z >= 0``; every feasible point then has ``<D, Q> = 0``, so each monomial with
    ``D_ii > 0`` is removed. ``c'y + c_l'z > 0`` is a certificate of infeasibility.
+3. **diagonally dominant facial reduction** (the 'dd' approximation), when the diagonal one finds nothing:
+   the same LP with ``D`` diagonally dominant. Then ``Q D = 0``: a connected part of D that is positive
+   definite removes its monomials (a coordinate face); a singular part is a face that is not a coordinate
+   face (e.g. along ``m_i - m_j``): it is reported (``faces``), since the verifier's Gram bases are monomials.
 
 The equality rows must be free of margins (a margin is applied on the reduced basis afterwards).
 This module knows nothing of control.
@@ -27,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 
 #: monomials removed per stage, in this order
-STAGES = ("forced", "diagonal")
+STAGES = ("forced", "diagonal", "dd")
 
 _ZERO = 1e-12  # a value fixed by the rows below this (relative to the row's scale) is a zero
 _LP_D = 1e-7  # an LP diagonal above this (of at most 1) certifies a zero
@@ -46,6 +50,7 @@ class Reduction:
     E_pure: sp.csr_matrix | None = None
     c_pure: np.ndarray | None = None
     pure_cols: list[tuple[int, int]] = field(default_factory=list)
+    faces: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # (block, indices, null vector)
 
     def snap(self, values: dict[int, np.ndarray]) -> int:
         """Make the rows left without Gram entries hold exactly (rational elimination on the solver's values).
@@ -242,6 +247,89 @@ def _diagonal_lp(E: sp.csr_matrix, c: np.ndarray, L: sp.csr_matrix, cl: np.ndarr
     return np.nonzero(free)[0][is_diag][d > _LP_D]
 
 
+def _dd_lp(E: sp.csr_matrix, c: np.ndarray, L: sp.csr_matrix, cl: np.ndarray, cols: _Columns,
+           red: Reduction) -> np.ndarray:
+    """Stage 3, one round: coordinate faces from a diagonally dominant dual slack; other faces are recorded."""
+    from scipy.optimize import linprog
+
+    free = cols.active & ~cols.fixed
+    fidx = np.nonzero(free)[0]
+    if not (free & cols.diag).any() or fidx.size > 6000:
+        return np.zeros(0, dtype=int)
+    ce = c + (E[:, cols.fixed] @ cols.value[cols.fixed] if cols.fixed.any() else 0.0)
+    cll = cl + (L[:, cols.fixed] @ cols.value[cols.fixed] if cols.fixed.any() and L.shape[0] else 0.0)
+    W = sp.hstack([E[:, free].T, L[:, free].T]).tocsr() if L.shape[0] else E[:, free].T.tocsr()
+    me, ml = E.shape[0], L.shape[0]
+    is_diag = cols.diag[fidx]
+    is_off = cols.psd[fidx] & ~is_diag
+    is_coef = ~cols.psd[fidx]
+    A_d, A_o, A_c = W[is_diag], W[is_off] * 0.5, W[is_coef]
+    nd, no = A_d.shape[0], A_o.shape[0]
+    if no == 0:
+        return np.zeros(0, dtype=int)
+    # incidence: diagonal (b, i) against the off-diagonal entries (b, i, j) / (b, j, i) of its row
+    dcols, ocols = fidx[is_diag], fidx[is_off]
+    key = {(int(cols.blk[k]), int(cols.i[k])): r for r, k in enumerate(dcols)}
+    rr, cc = [], []
+    for t, k in enumerate(ocols):
+        for end in (int(cols.i[k]), int(cols.j[k])):
+            r = key.get((int(cols.blk[k]), end))
+            if r is not None:
+                rr.append(r)
+                cc.append(t)
+    Inc = sp.csr_matrix((np.ones(len(rr)), (rr, cc)), shape=(nd, no))
+    I_o = sp.identity(no, format="csr")
+    Z_do = sp.csr_matrix((nd, no))
+    gap_row = sp.hstack([sp.csr_matrix(-np.concatenate([ce, cll]).reshape(1, -1)), sp.csr_matrix((1, no))])
+    A_ub = sp.vstack([
+        sp.hstack([A_o, -I_o]), sp.hstack([-A_o, -I_o]),  # |D_ij| <= t_ij
+        sp.hstack([-A_d, Z_do]), sp.hstack([A_d, Z_do]),  # 0 <= D_ii <= 1
+        sp.hstack([-A_d, Inc]),  # D_ii >= sum_j |D_ij|
+        gap_row,
+    ]).tocsr()
+    b_ub = np.concatenate([np.zeros(2 * no), np.zeros(nd), np.ones(nd), np.zeros(nd), [0.0]])
+    A_eq = sp.hstack([A_c, sp.csr_matrix((A_c.shape[0], no))]).tocsr() if A_c.shape[0] else None
+    cost = np.concatenate([-np.asarray(A_d.sum(axis=0)).reshape(-1), np.zeros(no)])
+    bounds = [(-1e4, 1e4)] * me + [(0, 1e4)] * ml + [(0, None)] * no
+    res = linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=np.zeros(A_eq.shape[0]) if A_eq is not None else None,
+                  bounds=bounds, method="highs")
+    if res.status != 0 or res.x is None:
+        return np.zeros(0, dtype=int)
+    yz = res.x[: me + ml]
+    d, off = A_d @ yz, A_o @ yz
+    if d.max(initial=0.0) <= _LP_D:
+        return np.zeros(0, dtype=int)
+    drop: list[int] = []
+    for b in sorted({int(cols.blk[k]) for k in dcols}):
+        rows = [r for r, k in enumerate(dcols) if cols.blk[k] == b]
+        idx = np.array([int(cols.i[dcols[r]]) for r in rows])
+        pos = {int(i): t for t, i in enumerate(idx)}
+        D = np.diag(d[rows])
+        for t, k in enumerate(ocols):
+            if cols.blk[k] == b and abs(off[t]) > 1e-9:
+                i, j = pos[int(cols.i[k])], pos[int(cols.j[k])]
+                D[i, j] = D[j, i] = off[t]
+        seen: set[int] = set()
+        for s0 in np.nonzero(np.diag(D) > _LP_D)[0]:  # connected parts of D
+            if s0 in seen:
+                continue
+            comp, stack = [], [int(s0)]
+            while stack:
+                v = stack.pop()
+                if v in seen:
+                    continue
+                seen.add(v)
+                comp.append(v)
+                stack.extend(np.nonzero(np.abs(D[v]) > 1e-9)[0].tolist())
+            part = np.array(sorted(comp))
+            w, U = np.linalg.eigh(D[np.ix_(part, part)])
+            if w.min() > 1e-7 * max(w.max(), 1e-300):
+                drop.extend(int(dcols[rows[c_]]) for c_ in part)
+            else:
+                red.faces.append((b, idx[part], U[:, 0]))
+    return np.array(drop, dtype=int)
+
+
 def _rref(rows: list[list[Fraction]], ncols: int) -> list[tuple[int, int]] | None:
     """Exact reduced row echelon form in place; the (row, pivot column) pairs, None when inconsistent."""
     piv: list[tuple[int, int]] = []
@@ -310,9 +398,16 @@ def reduce_program(blocks: list[tuple[str, int]], offsets: list[int], n: int, E:
         if red.infeasible:
             break
         drop = _diagonal_lp(E, c, L, cl, cols, red)
-        if red.infeasible or drop.size == 0:
+        if red.infeasible:
             break
-        red.removed["diagonal"] += cols.remove(drop)
+        if drop.size:
+            red.removed["diagonal"] += cols.remove(drop)
+            continue
+        red.faces.clear()
+        drop = _dd_lp(E, c, L, cl, cols, red)
+        if drop.size == 0:
+            break
+        red.removed["dd"] += cols.remove(drop)
     red.keep = cols.keep()
     if not red.infeasible:
         _pure(E, c, cols, red)

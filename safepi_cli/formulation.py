@@ -309,6 +309,8 @@ def face_hint(res: SOSResult | None) -> str:
     """
     if res is None:
         return ""
+    if res.faces:
+        return "; ".join(res.faces[:3])
     out = []
     for g in res.grams.values():
         if g.size == 0 or g.projected_min_eig > 0:

@@ -296,6 +296,7 @@ class SOSResult:
     values: dict[int, np.ndarray] = field(default_factory=dict)
     reduction: dict[str, int] = field(default_factory=dict)  # monomials removed per stage (facial.STAGES), rounds
     names: tuple[str, ...] = ()
+    faces: list[str] = field(default_factory=list)  # faces the reduction found that are not coordinate faces
 
     @property
     def ok(self) -> bool:
@@ -682,6 +683,7 @@ class SOSProgram:
         red = self._reduction
         if red is not None:
             res.reduction = {**red.removed, "rounds": red.rounds, "fixed": sum(len(v) for v in red.fixed.values())}
+            res.faces = [self._face_text(b, idx, v) for b, idx, v in red.faces]
             if red.infeasible:
                 res.status, res.message = "infeasible", f"proved by the reduction: {red.infeasible}"
                 res.compile_time = time.perf_counter() - t1
@@ -746,6 +748,22 @@ class SOSProgram:
         E, c = rows(self._eqs)
         L, cl = rows(self._les)
         self._reduction = reduce_program(self._blocks, offsets, n, E, c, L, cl)
+
+    def _face_text(self, blk: int, idx: np.ndarray, v: np.ndarray) -> str:
+        """The text of a face the reduction found that is not a coordinate face (``v``: a kernel vector of D)."""
+        name, basis = next(((c.name, c.basis) for c in self._sos if c.block == blk), (None, None))
+        if name is None:
+            name, basis = next(((n, b) for n, (k, b, _M) in self._multipliers.items() if k == blk), (f"block {blk}", None))
+        v = v / v[np.argmax(np.abs(v))]
+        terms = []
+        for c, i in zip(v, idx):
+            if abs(c) > 1e-6:
+                mono = "*".join(f"{n}^{e}" if e > 1 else n for n, e in zip(self.names, basis[i]) if e) if basis is not None \
+                    else f"m{i}"
+                terms.append(f"{c:.3g}*{mono or '1'}")
+        return f"{name}: on every feasible point its Gram matrix is confined to the kernel of a diagonally dominant " \
+               f"dual, which contains {' + '.join(terms).replace('+ -', '- ')}: a face that is not a coordinate face " \
+               "(a monomial Gram basis cannot express it)"
 
     def _gram(self, name: str, blk: int, basis: np.ndarray, res: SOSResult, p: Poly | None) -> GramRecord:
         """The Gram record of a block on its kept basis (the removed monomials have zero rows and columns)."""

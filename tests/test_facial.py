@@ -74,3 +74,19 @@ def test_reduction_proves_motzkin_infeasible() -> None:
     prog.add_sos(parse_poly("x**4*y**2 + x**2*y**4 - 3*x**2*y**2 + 1", XY), "m")
     res = prog.solve()
     assert res.status == "infeasible" and "reduction" in res.message
+
+
+def test_dd_stage_reports_a_face_that_is_not_a_coordinate_face() -> None:
+    """p = t x^2 + (u - t) y^2 - u xy on {x, y}: the rows give Q11 + Q22 + 2 Q12 = 0, so (1, 1) is in the kernel of
+    every feasible Q and p = lambda (x - y)^2. No diagonal combination shows it; the diagonally dominant
+    D = [[1, 1], [1, 1]] does, and its kernel is not a coordinate direction: reported, not removed."""
+    prog = SOSProgram(XY)
+    t, u = prog.new_scalar("t"), prog.new_scalar("u")
+    x2, y2, xy = (Poly(XY, np.array([e]), np.ones(1)) for e in ((2, 0), (0, 2), (1, 1)))
+    p = t * x2 + u * y2 - t * y2 - u * xy
+    prog.add_sos(p, "p", margin=1e-3)
+    res = prog.solve()
+    assert res.status == "infeasible"  # the margin needs an interior that the face does not have
+    assert res.reduction["diagonal"] == 0 and res.reduction["dd"] == 0
+    assert len(res.faces) == 1 and "not a coordinate face" in res.faces[0]
+    assert "x - 1*y" in res.faces[0] or "y - 1*x" in res.faces[0]

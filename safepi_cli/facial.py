@@ -261,8 +261,12 @@ def _dd_lp(E: sp.csr_matrix, c: np.ndarray, L: sp.csr_matrix, cl: np.ndarray, co
     W = sp.hstack([E[:, free].T, L[:, free].T]).tocsr() if L.shape[0] else E[:, free].T.tocsr()
     me, ml = E.shape[0], L.shape[0]
     is_diag = cols.diag[fidx]
-    is_off = cols.psd[fidx] & ~is_diag
-    is_coef = ~cols.psd[fidx]
+    free_diag = {(int(cols.blk[k]), int(cols.i[k])) for k in fidx[is_diag]}
+    ends_free = np.array([(int(cols.blk[k]), int(cols.i[k])) in free_diag and (int(cols.blk[k]), int(cols.j[k]))
+                          in free_diag for k in fidx])
+    is_off = cols.psd[fidx] & ~is_diag & ends_free
+    # free coefficients, and Gram entries next to a fixed diagonal (D has no diagonal there): zero in D
+    is_coef = ~is_diag & ~is_off
     A_d, A_o, A_c = W[is_diag], W[is_off] * 0.5, W[is_coef]
     nd, no = A_d.shape[0], A_o.shape[0]
     if no == 0:

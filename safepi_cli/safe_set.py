@@ -1,8 +1,13 @@
-"""The size of a safe set {h >= 0}: exact for an ellipsoid, else seeded Monte Carlo in a view box."""
+"""The size of a safe set {h >= 0}, measured in one region (the domain box) for every degree.
+
+Exact for an ellipsoid inside the region, else randomized quasi-Monte Carlo with its standard error; the
+barrier search ranks its candidates by the same measure.
+"""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,27 +37,89 @@ def quadratic_part(h: Poly) -> tuple[np.ndarray, np.ndarray, float]:
     return H, b, c
 
 
-def safe_set_size(h: Poly, problem: Problem, samples: int = 40000) -> float | None:
-    """Area/volume of ``{h >= 0}``: exact for a concave quadratic h, else seeded Monte Carlo in a view box."""
+QMC_POINTS = 2 ** 12  # per replicate (a power of two: a balanced Sobol sequence)
+QMC_REPLICATES = 8  # independent scramblings: the spread of their means is the standard error
+
+
+@dataclass(frozen=True)
+class SafeSetMeasure:
+    """Volume of ``{h >= 0}`` inside the measuring region, and how it was obtained."""
+
+    value: float
+    stderr: float  # 0 when exact
+    method: str  # "exact" | "qmc"
+
+    @property
+    def relative_stderr(self) -> float:
+        return self.stderr / self.value if self.value > 0 else 0.0
+
+
+def measure_region(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """The one region every safe set is measured in, whatever its degree: the box the plots show.
+
+    The domain box (Omega), grown to hold the unsafe sets and the initial set (searched in a box five times
+    the domain's size), padded by 8 % — independent of h, so candidates compare on one measure.
+    """
+    lo = np.array([a for a, _ in problem.domain], dtype=float)
+    hi = np.array([b for _, b in problem.domain], dtype=float)
+    span = np.maximum(hi - lo, 1e-9)
+    sets = list(problem.unsafe) + ([problem.initial_set] if problem.initial_set is not None else [])
+    if sets:
+        from scipy.stats import qmc
+
+        big_lo, big_hi = lo - 2 * span, hi + 2 * span
+        pts = big_lo + (big_hi - big_lo) * qmc.Sobol(d=problem.n, scramble=True, seed=problem.options.seed).random(2 ** 15)
+        for S in sets:
+            inside = pts[S.contains(pts)]
+            if inside.shape[0]:
+                lo, hi = np.minimum(lo, inside.min(axis=0)), np.maximum(hi, inside.max(axis=0))
+    pad = 0.08 * (hi - lo)
+    return lo - pad, hi + pad
+
+
+def _ellipsoid(h: Poly, n: int) -> tuple[float, np.ndarray, np.ndarray] | None:
+    """(volume, centre, half-widths) of ``{h >= 0}`` for a concave quadratic h, else None."""
+    H, b, c = quadratic_part(h)
+    P = -H
+    ev = np.linalg.eigvalsh(P)
+    if ev.min() <= 0:
+        return None
+    xc = 0.5 * np.linalg.solve(P, b)
+    r2 = c + xc @ P @ xc
+    if r2 <= 0:
+        return 0.0, xc, np.zeros(n)
+    unit = math.pi ** (n / 2) / math.gamma(n / 2 + 1)
+    return float(unit * r2 ** (n / 2) / math.sqrt(np.prod(ev))), xc, np.sqrt(r2 * np.diag(np.linalg.inv(P)))
+
+
+def safe_set_measure(h: Poly, problem: Problem) -> SafeSetMeasure:
+    """Volume of ``{h >= 0}`` inside :func:`measure_region`, for every degree.
+
+    Exact for a constant h and for an ellipsoid that lies inside the region; otherwise randomized
+    quasi-Monte Carlo (scrambled Sobol points, seeded) with its standard error.
+    """
     n = problem.n
+    lo, hi = measure_region(problem)
+    vol = float(np.prod(hi - lo))
     if h.degree() <= 0:
-        return math.inf if float(h.coefficient([0] * n)) >= 0 else 0.0
+        return SafeSetMeasure(vol if float(h.coefficient([0] * n)) >= 0 else 0.0, 0.0, "exact")
     if h.degree() == 2:
-        H, b, c = quadratic_part(h)
-        P = -H
-        ev = np.linalg.eigvalsh(P)
-        if ev.min() > 0:
-            center_val = c + 0.25 * b @ np.linalg.solve(P, b)
-            if center_val <= 0:
-                return 0.0
-            unit = math.pi ** (n / 2) / math.gamma(n / 2 + 1)
-            return float(unit * center_val ** (n / 2) / math.sqrt(np.prod(ev)))
-        return math.inf
-    lo, hi = view_box(problem, h)
-    rng = np.random.default_rng(problem.options.seed)
-    pts = lo + (hi - lo) * rng.random((samples, n))
-    frac = float(np.mean(h.evaluate(pts) >= 0))
-    return frac * float(np.prod(hi - lo))
+        ell = _ellipsoid(h, n)
+        if ell is not None and (ell[0] == 0.0 or (np.all(ell[1] - ell[2] >= lo) and np.all(ell[1] + ell[2] <= hi))):
+            return SafeSetMeasure(ell[0], 0.0, "exact")
+    from scipy.stats import qmc
+
+    fracs = []
+    for r in range(QMC_REPLICATES):
+        pts = qmc.Sobol(d=n, scramble=True, seed=problem.options.seed + r).random(QMC_POINTS)
+        fracs.append(float(np.mean(h.evaluate(lo + (hi - lo) * pts) >= 0)))
+    f = np.array(fracs)
+    return SafeSetMeasure(vol * float(f.mean()), vol * float(f.std(ddof=1)) / math.sqrt(len(f)), "qmc")
+
+
+def safe_set_size(h: Poly, problem: Problem) -> float:
+    """The value of :func:`safe_set_measure` (what iterates report as ``safe_area`` and candidates are ranked by)."""
+    return safe_set_measure(h, problem).value
 
 
 def view_box(problem: Problem, h: Poly | None = None) -> tuple[np.ndarray, np.ndarray]:

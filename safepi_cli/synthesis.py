@@ -22,7 +22,7 @@ from .evaluation_step import EvaluationStep
 from .formulation import _Builder, _sq_norm, _Step, describe, robust, suggestion  # noqa: F401 - re-exported
 from .improvement_step import ImprovementStep
 from .poly import Poly, linear_part
-from .safe_set import quadratic_part, safe_set_size, view_box  # noqa: F401 - re-exported
+from .safe_set import quadratic_part, safe_set_measure, safe_set_size, view_box  # noqa: F401 - re-exported
 from .spec import Problem
 
 Progress = Callable[[dict[str, Any]], None]
@@ -140,6 +140,10 @@ class Synthesis(ImprovementStep, EvaluationStep):
 
     def _emit(self, it: Iterate) -> bool:
         """Keep an iterate if ``accept`` does (it is then reported as progress)."""
+        m = safe_set_measure(it.h, self.P)
+        if m.method == "qmc" and self.P.unsafe:
+            it.notes.append(f"safe-set size by quasi-Monte Carlo inside the plots' view box (relative standard error "
+                            f"{m.relative_stderr:.2g})")
         if not self._accept(it):
             return False
         self._iterates.append(it)

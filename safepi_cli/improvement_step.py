@@ -10,6 +10,8 @@ from .errors import InfeasibleError
 from .formulation import _clean
 from .poly import Poly
 
+NEGLIGIBLE = 1e-6  # an intervention below this fraction of int ||u^p||_R^2 is dropped when u^p alone certifies
+
 
 class ImprovementStep(BarrierStep):
     """Policy improvement: the performance policy and the safe correction that keeps {h >= 0} invariant."""
@@ -53,6 +55,16 @@ class ImprovementStep(BarrierStep):
             if not st.ok:
                 break
             us, Z, inter = st.values["u_safe"], st.values["Z"], st.values["intervention"]
+            if inter <= NEGLIGIBLE * max(self.int_box(self.B.uRu(up)), 1e-300):
+                # a negligible correction only raises the policy's degree (and C2's, where its tiny top-degree
+                # part leaves no interior): keep u^p itself when {h >= 0} is invariant under it
+                z0 = self.z_step(h, Fp)
+                if z0.ok:
+                    st, us, Z, inter = z0, [Poly.zero(self.names) for _ in up], z0.values["Z"], 0.0
+                else:
+                    own = self._barrier_of(up, Fp)
+                    if own:
+                        return own
             u = [_clean(a + b) for a, b in zip(up, us)]
             F = self.P.closed_loop(u)
             c4 = self.c4_record(st, "u")
@@ -70,11 +82,16 @@ class ImprovementStep(BarrierStep):
         if not out:
             # u_safe = 0 is a feasible choice of step 2.1 whenever some barrier certifies u^p itself: search one
             # (Lyapunov sublevel sets, constant-Z seeds) rather than stop on a boundary optimum of 2.1
-            zero = [Poly.zero(self.names) for _ in up]
-            try:
-                cands, _notes = self.barrier(Fp, "u")
-            except InfeasibleError:
-                cands = []
-            out = [(up, zero, hh, ZZ, recs, 0.0) for hh, ZZ, recs in cands]
+            out = self._barrier_of(up, Fp)
         return out
+
+    def _barrier_of(self, up: list[Poly], Fp: list[Poly]) -> list[tuple[list[Poly], list[Poly], Poly, Poly,
+                                                                         list[CertRecord], float]]:
+        """Candidates with u_safe = 0: the barrier search B(u^p) for the performance policy itself."""
+        zero = [Poly.zero(self.names) for _ in up]
+        try:
+            cands, _notes = self.barrier(Fp, "u")
+        except InfeasibleError:
+            return []
+        return [(up, zero, hh, ZZ, recs, 0.0) for hh, ZZ, recs in cands]
 

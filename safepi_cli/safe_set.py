@@ -95,14 +95,15 @@ def _ellipsoid(h: Poly, n: int) -> tuple[float, np.ndarray, np.ndarray] | None:
 def safe_set_measure(h: Poly, problem: Problem) -> SafeSetMeasure:
     """Volume of ``{h >= 0}`` inside :func:`measure_region`, for every degree.
 
-    Exact for a constant h and for an ellipsoid that lies inside the region; otherwise randomized
+    Exact for an ellipsoid that lies inside the region (a constant h >= 0, i.e. no unsafe set: infinite);
+    otherwise randomized
     quasi-Monte Carlo (scrambled Sobol points, seeded) with its standard error.
     """
     n = problem.n
     lo, hi = measure_region(problem)
     vol = float(np.prod(hi - lo))
-    if h.degree() <= 0:
-        return SafeSetMeasure(vol if float(h.coefficient([0] * n)) >= 0 else 0.0, 0.0, "exact")
+    if h.degree() <= 0:  # h = 1 (no unsafe set): every state is safe
+        return SafeSetMeasure(math.inf if float(h.coefficient([0] * n)) >= 0 else 0.0, 0.0, "exact")
     if h.degree() == 2:
         ell = _ellipsoid(h, n)
         if ell is not None and (ell[0] == 0.0 or (np.all(ell[1] - ell[2] >= lo) and np.all(ell[1] + ell[2] <= hi))):

@@ -83,7 +83,7 @@ def test_falsifier_finds_nothing_on_a_valid_certificate(example1: tuple[Path, di
     assert len(lines) == 3
     for s in lines:
         v = float(s.split("= ")[1].split(" at")[0])
-        assert -1.0 < v <= -0.001
+        assert -2.0 < v <= -0.001  # the safe set need not reach every disk (measured in the view box: issue 9)
 
 
 def test_falsifier_refines_a_small_local_violation(example1: tuple[Path, dict]) -> None:

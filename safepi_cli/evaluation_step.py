@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .formulation import StepContext, _clean, _mons, _sq_norm, _Step, robust
+from .formulation import StepContext, _clean, _mons, _sq_norm, _Step, describe, robust
 from .poly import Poly
 from .sos import AffinePoly
 
@@ -90,13 +90,13 @@ class EvaluationStep(StepContext):
         return _Step(True, res.status, recs, {"V": Vp, "delta": dval, "notes": notes}, res)
 
     def evaluate_monotone(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool) -> _Step:
-        """E(u, h) with C3; when C3 makes it infeasible, without C3 (and say so)."""
+        """E(u, h) with C3; when C3 makes it fail, without C3 (and say so)."""
         st = self.evaluate(u, h, V_prev, allow_delta)
         if st.ok or V_prev is None or self.o.monotone == "off":
             return st
         st2 = self.evaluate(u, h, V_prev, allow_delta, use_c3=False)
         if st2.ok:
             st2.values.setdefault("notes", []).append(
-                f"C3 (V <= V_prev) infeasible ({st.status}): evaluated without the monotonicity constraint")
+                f"C3 (V <= V_prev) fails ({describe(st)}): evaluated without the monotonicity constraint")
         return st2
 

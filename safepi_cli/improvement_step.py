@@ -7,7 +7,7 @@ import numpy as np
 from .barrier_step import BarrierStep
 from .certificate import CertRecord
 from .errors import InfeasibleError
-from .formulation import _clean
+from .formulation import _clean, _Step
 from .poly import Poly
 
 NEGLIGIBLE = 1e-6  # an intervention below this fraction of int ||u^p||_R^2 is dropped when u^p alone certifies
@@ -44,6 +44,7 @@ class ImprovementStep(BarrierStep):
         Returns the certified (policy, u_safe, h, Z, barrier certificates, intervention) pairs, the latest last.
         """
         up = self.performance_policy(V)
+        self.improve_failure: _Step | None = None
         if self.trivial:
             zero = [Poly.zero(self.names) for _ in up]
             return [(up, zero, h, Poly.zero(self.names), [], 0.0)]
@@ -53,6 +54,7 @@ class ImprovementStep(BarrierStep):
         for _ in range(max(1, self.o.alternation_rounds)):
             st = self.z_step(h, Fp, g_free=True)
             if not st.ok:
+                self.improve_failure = st
                 break
             us, Z, inter = st.values["u_safe"], st.values["Z"], st.values["intervention"]
             if inter <= NEGLIGIBLE * max(self.int_box(self.B.uRu(up)), 1e-300):

@@ -199,7 +199,7 @@ class Synthesis(ImprovementStep, EvaluationStep):
             last = ev
             if ev.ok and relax:
                 ev.values.setdefault("notes", []).append(
-                    f"C2 infeasible with delta = 0 on every certified safe set; relaxed: delta = "
+                    f"C2 fails with delta = 0 on every certified safe set; relaxed: delta = "
                     f"{ev.values['delta']:.3g} (no cost bound)")
             if not ev.ok:
                 continue
@@ -229,10 +229,12 @@ class Synthesis(ImprovementStep, EvaluationStep):
                 self._stop_reason = (f"iteration {i}: the improvement step (C4 with u_safe of degree "
                                      f"{self.deg.safe_input}) failed numerically; the last certified iterate stands")
                 return None
+            why = self.improve_failure
             raise InfeasibleError(
-                f"iteration {i}: policy improvement infeasible (C4 with u_safe of degree {self.deg.safe_input}); "
+                f"iteration {i}: policy improvement fails (C4 with u_safe of degree {self.deg.safe_input}: "
+                f"{describe(why) if why is not None else 'no candidate'}); "
                 f"kept the {len(self._iterates)} certified iterate(s)",
-                condition="C4", suggestion="raise degrees.safe_input or degrees.barrier")
+                condition="C4", suggestion=suggestion(why, "degrees.safe_input or degrees.barrier"))
         # the largest safe set first with delta = 0; then delta > 0 on the last candidate
         attempts = [(c, False) for c in reversed(cands)] + [(cands[-1], True)]
         last: _Step | None = None
@@ -244,7 +246,7 @@ class Synthesis(ImprovementStep, EvaluationStep):
                 continue
             if relax:
                 ev.values.setdefault("notes", []).append(
-                    f"C2 infeasible with delta = 0 for every candidate; relaxed: delta = {ev.values['delta']:.3g} "
+                    f"C2 fails with delta = 0 for every candidate; relaxed: delta = {ev.values['delta']:.3g} "
                     "(no cost bound)")
             Vn = ev.values["V"]
             int_new = self.int_box(Vn)

@@ -50,6 +50,9 @@ class ImprovementStep(BarrierStep):
             return [(up, zero, h, Poly.zero(self.names), [], 0.0)]
         Fp = self.P.closed_loop(up)
         out = []
+        # candidates with u_safe = 0 (tried after the alternation's): u^p on the same set, or with a barrier of its own
+        extra: list[tuple[list[Poly], list[Poly], Poly, Poly, list[CertRecord], float]] = []
+        own = False
         prev_int = None
         for _ in range(max(1, self.o.alternation_rounds)):
             st = self.z_step(h, Fp, g_free=True)
@@ -58,15 +61,15 @@ class ImprovementStep(BarrierStep):
                 break
             us, Z, inter = st.values["u_safe"], st.values["Z"], st.values["intervention"]
             if inter <= NEGLIGIBLE * max(self.int_box(self.B.uRu(up)), 1e-300):
-                # a negligible correction only raises the policy's degree (and C2's, where its tiny top-degree
-                # part leaves no interior): keep u^p itself when {h >= 0} is invariant under it
+                # a negligible correction raises the policy's degree (and C2's, where its tiny top-degree part
+                # can leave no interior): offer u^p itself too
                 z0 = self.z_step(h, Fp)
-                if z0.ok:
-                    st, us, Z, inter = z0, [Poly.zero(self.names) for _ in up], z0.values["Z"], 0.0
+                fixed0 = self.fixed_barrier_records(h) if z0.ok else None
+                if z0.ok and fixed0.ok:
+                    zero = [Poly.zero(self.names) for _ in up]
+                    extra.append((up, zero, h, z0.values["Z"], [self.c4_record(z0, "u")] + fixed0.records, 0.0))
                 else:
-                    own = self._barrier_of(up, Fp)
-                    if own:
-                        return own
+                    own = True
             u = [_clean(a + b) for a, b in zip(up, us)]
             F = self.P.closed_loop(u)
             c4 = self.c4_record(st, "u")
@@ -81,11 +84,11 @@ class ImprovementStep(BarrierStep):
             if prev_int is not None and abs(prev_int - inter) <= self.o.tolerance * max(abs(prev_int), 1e-12):
                 break
             prev_int = inter
-        if not out:
+        if own or not out:
             # u_safe = 0 is a feasible choice of step 2.1 whenever some barrier certifies u^p itself: search one
             # (Lyapunov sublevel sets, constant-Z seeds) rather than stop on a boundary optimum of 2.1
-            out = self._barrier_of(up, Fp)
-        return out
+            extra = self._barrier_of(up, Fp) + extra
+        return extra + out
 
     def _barrier_of(self, up: list[Poly], Fp: list[Poly]) -> list[tuple[list[Poly], list[Poly], Poly, Poly,
                                                                          list[CertRecord], float]]:

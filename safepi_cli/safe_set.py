@@ -54,12 +54,18 @@ class SafeSetMeasure:
         return self.stderr / self.value if self.value > 0 else 0.0
 
 
+_REGIONS: dict[int, tuple[Problem, np.ndarray, np.ndarray]] = {}  # per problem (one QMC search each)
+
+
 def measure_region(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     """The one region every safe set is measured in, whatever its degree: the box the plots show.
 
     The domain box (Omega), grown to hold the unsafe sets and the initial set (searched in a box five times
     the domain's size), padded by 8 % — independent of h, so candidates compare on one measure.
     """
+    hit = _REGIONS.get(id(problem))
+    if hit is not None and hit[0] is problem:
+        return hit[1], hit[2]
     lo = np.array([a for a, _ in problem.domain], dtype=float)
     hi = np.array([b for _, b in problem.domain], dtype=float)
     span = np.maximum(hi - lo, 1e-9)
@@ -74,6 +80,9 @@ def measure_region(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
             if inside.shape[0]:
                 lo, hi = np.minimum(lo, inside.min(axis=0)), np.maximum(hi, inside.max(axis=0))
     pad = 0.08 * (hi - lo)
+    if len(_REGIONS) > 32:
+        _REGIONS.clear()
+    _REGIONS[id(problem)] = (problem, lo - pad, hi + pad)  # holds the problem: its id is not reused meanwhile
     return lo - pad, hi + pad
 
 

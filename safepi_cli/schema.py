@@ -108,6 +108,8 @@ def _degrees() -> dict[str, Any]:
             s["default"] = f.default
         if f.name == "multiplier":  # None / "auto": matched to each condition's degree
             s = {"anyOf": [s, {"const": None}, {"const": "auto"}], "default": "auto"}
+        if f.name == "barrier":  # odd degrees above 1 are rejected (spec.degrees)
+            s["anyOf"] = [{"const": 1}, {"multipleOf": 2}]
         props[f.name] = s
     return _closed(props, tuple(props))
 

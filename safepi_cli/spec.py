@@ -486,6 +486,10 @@ class _Ctx:
         for k, lo in DEGREE_MINIMA.items():
             if getattr(deg, k) < lo:
                 raise self.err(f"degrees.{k}", f"must be at least {lo}")
+        if deg.barrier > 1 and deg.barrier % 2:
+            raise self.err("degrees.barrier", f"{deg.barrier} is odd: the top-degree terms of an odd h cannot be "
+                           "certified (C4 with the alternation's Z has odd degree and forces them to zero); use "
+                           f"{deg.barrier - 1} or {deg.barrier + 1}")
         return deg
 
     def options(self, d: dict) -> Options:

@@ -114,7 +114,7 @@ def test_c_code_matches_the_result(ex1: Path, tmp_path: Path) -> None:
     assert sha in header and "J(x0) <= V(x0) for all x0 in the safe set" in header
     exe = _compile(tmp_path / "c", "example1", tmp_path)
     rng = np.random.default_rng(1)
-    Un = rng.normal(scale=5.0, size=(ref.X.shape[0], 2))
+    Un = rng.normal(scale=500.0, size=(ref.X.shape[0], 2))
     stdin = "\n".join(" ".join(repr(float(v)) for v in row) for row in np.hstack([ref.X, Un]))
     res = subprocess.run([str(exe)], input=stdin, capture_output=True, text=True, check=True)
     Y = np.array([[float(v) for v in ln.split()] for ln in res.stdout.splitlines()])
@@ -168,7 +168,7 @@ def test_python_module_matches_the_result(ex1: Path, tmp_path: Path) -> None:
     assert mod.value(ref.X.reshape(10, 100, 2)).shape == (10, 100)
     # the certified policy passes its own filter unchanged: C4 holds for it at every x
     np.testing.assert_array_equal(mod.safety_filter(ref.X, U), U)
-    Un = np.random.default_rng(2).normal(scale=5.0, size=U.shape)
+    Un = np.random.default_rng(2).normal(scale=500.0, size=U.shape)
     _check_filter(ref, ref.X, Un, mod.safety_filter(ref.X, Un))
     assert mod.PROVENANCE["iterate"] == ref.iterate["index"] and mod.PROVENANCE["verified"] is True
 
@@ -186,7 +186,7 @@ def test_casadi_function_matches_the_result(ex1: Path, tmp_path: Path) -> None:
     for j in range(2):
         ref.check(ref.u[j], U[j])
     Ff = ca.Function.load(str(tmp_path / "example1_filter.casadi"))
-    Un = np.random.default_rng(3).normal(scale=5.0, size=(1000, 2))
+    Un = np.random.default_rng(3).normal(scale=500.0, size=(1000, 2))
     _check_filter(ref, ref.X, Un, np.array(Ff.map(1000)(ref.X.T, Un.T)).T)
 
 
@@ -375,7 +375,7 @@ def test_bounded_filter_is_the_box_qp(ex1: Path, tmp_path: Path) -> None:
                                  str(tmp_path / "m")])
     assert r.exit_code == 2 and "c and python only" in r.output
     exe = _compile(tmp_path / "c", "example1", tmp_path)
-    X = np.random.default_rng(7).uniform(-3, 3, size=(1000, 2))  # beyond the safe set too: infeasible points
+    X = np.random.default_rng(7).uniform(-3, 3, size=(3000, 2))  # beyond the safe set too: infeasible points
     Un = np.random.default_rng(6).normal(scale=3.0, size=(X.shape[0], 2))
     stdin = "\n".join(" ".join(repr(float(v)) for v in row) for row in np.hstack([X, Un]))
     Y = np.array([[float(v) for v in ln.split()] for ln in subprocess.run(

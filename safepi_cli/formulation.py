@@ -1,0 +1,385 @@
+"""Formulation shared by the steps of Algorithm 1: the SOS-program builder, the step record and the retry policy.
+
+:class:`_Builder` formulates the pieces every step uses (margins, multipliers, C4/C5/C6 expressions);
+:func:`robust` re-solves a step when its answer would not survive exact verification;
+:class:`StepContext` is the state the step modules (barrier, evaluation, improvement) share.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .certificate import CertRecord, generators
+from .facial import STAGES
+from .poly import Poly, lie_derivative, moment_vector, monomials_of_degree, quadratic_form
+from .sos import AffinePoly, SOSProgram, SOSResult
+from .spec import Problem
+
+
+@dataclass
+class _Step:
+    """A solved sub-problem: its records, values and timing."""
+
+    ok: bool
+    status: str
+    records: list[CertRecord] = field(default_factory=list)
+    values: dict[str, Any] = field(default_factory=dict)
+    result: SOSResult | None = None
+    cause: str = ""  # of a failure: infeasible | no_interior | numerical (see robust)
+    detail: str = ""
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def _mons(n: int, lo: int, hi: int) -> np.ndarray:
+    return monomials_of_degree(n, lo, hi)
+
+
+def _sq_norm(names: tuple[str, ...], weights: tuple[float, ...] | None = None) -> Poly:
+    """``sum_i w_i x_i^2`` (w = 1 by default)."""
+    exps = 2 * np.eye(len(names), dtype=np.int64)
+    return Poly(names, exps, np.ones(len(names)) if weights is None else np.array(weights, dtype=float))
+
+
+def _even_floor(d: int) -> int:
+    return max(0, 2 * (d // 2))
+
+
+def _half_basis(n: int, deg: int, vanish: bool = False) -> np.ndarray:
+    """Gram basis for an SOS multiplier of (even) degree ``deg`` (without the constant when it must vanish at 0)."""
+    return _mons(n, 1 if vanish and deg >= 2 else 0, deg // 2)
+
+
+def _clean(p: Poly, tol: float = 1e-12) -> Poly:
+    """Drop coefficients that are float noise relative to the largest one."""
+    return p.prune(tol, relative=True)
+
+
+def _solver_info(res: SOSResult) -> dict[str, Any]:
+    return {
+        "name": res.solver,
+        "status": res.status,
+        "iterations": res.iterations,
+        "formulate_time": round(res.formulate_time, 6),
+        "compile_time": round(res.compile_time, 6),
+        "solve_time": round(res.solve_time, 6),
+    }
+
+
+def _scale(p: AffinePoly) -> float:
+    c = np.abs(p.const)
+    return float(c.max()) if c.size and c.max() > 0 else 1.0
+
+
+class _Builder:
+    """Formulates the SOS programs of one problem (shared settings and degrees)."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.P = problem
+        self.o = problem.options
+        self.names = problem.states
+        self.n = problem.n
+        self.mult_deg = problem.degrees.multiplier
+        self.settings = _solver_settings(self.o.solver)
+        self.margin_scale = 1.0
+        self.reduce = False
+        self.stats: dict[str, float] = {"programs": 0, "formulate": 0.0, "compile": 0.0, "solve": 0.0, "retries": 0,
+                                        **{f"removed_{s}": 0 for s in STAGES}, "forced_coefficients": 0}
+
+    # ------------------------------------------------------------ pieces
+    def program(self) -> SOSProgram:
+        """A new SOS program; margins are measured in the problem's original coordinates.
+
+        The reduction (forced zeros, facial reduction) runs on the retries of :func:`robust` only: a program
+        that solves with margins on its Newton bases does not pay for it.
+        """
+        return SOSProgram(self.names, margin_metric=self.P.state_scale, reduce=self.reduce)
+
+    def margin(self, p: AffinePoly, floor: float = 1.0) -> float:
+        """Strictness of a Gram block, relative to the fixed part of its polynomial (at least ``floor``)."""
+        return self.margin_scale * self.o.gram_margin * max(_scale(p), floor)
+
+    def mdeg(self, rest_degree: int, h_degree: int) -> int:
+        d = _even_floor(rest_degree - h_degree)
+        return min(d, self.mult_deg) if self.mult_deg is not None else d
+
+    def solve(self, prog: SOSProgram) -> SOSResult:
+        """Solve with the chosen solver; after a numerical failure retry once with SCS.
+
+        Every program's times are added to ``stats`` (kept or not), for honest benchmarks.
+        """
+        res = self._timed(prog.solve(self.o.solver, self.settings))
+        if res.status in ("numerical_error", "solver_crash") and self.o.solver != "scs":
+            # never accept a result the verifier rejects: that is checked by the caller
+            res2 = self._timed(prog.solve("scs", _solver_settings("scs") | {"max_iters": 20000}), resolve=True)
+            if res2.ok:
+                res2.message = f"{self.o.solver}: {res.status}; solved by scs"
+                return res2
+        return res
+
+    def _timed(self, res: SOSResult, resolve: bool = False) -> SOSResult:
+        st = self.stats
+        st["programs"] += 0 if resolve else 1
+        st["formulate"] += 0.0 if resolve else res.formulate_time
+        st["compile"] += res.compile_time
+        st["solve"] += res.solve_time
+        if not resolve:
+            for stage, k in res.reduction.items():
+                if stage in STAGES:
+                    st[f"removed_{stage}"] = st.get(f"removed_{stage}", 0) + k
+            st["forced_coefficients"] = st.get("forced_coefficients", 0) + res.reduction.get("fixed", 0)
+        return res
+
+    def record(self, kind: str, name: str, claim: str, res: SOSResult, key: str, mults: dict[str, str],
+               data: dict[str, Any]) -> CertRecord:
+        d = {"names": list(self.names), **data}
+        return CertRecord(kind, name, claim, res.grams[key], {k: res.grams[v] for k, v in mults.items()}, d,
+                          _solver_info(res))
+
+    def sos_mult(self, prog: SOSProgram, deg: int, name: str, vanish: bool = False) -> AffinePoly:
+        """An SOS multiplier; ``vanish``: it multiplies h in a condition that is zero at the origin."""
+        return prog.new_sos(_half_basis(self.n, deg, vanish), name, margin=self.margin_scale * self.o.gram_margin)
+
+    def closed_loop(self, u: list[Poly] | None) -> list[Poly]:
+        return self.P.closed_loop(u) if u else list(self.P.f)
+
+    def uRu(self, u: list[Poly]) -> Poly:
+        return quadratic_form(u, self.P.R)
+
+    # ------------------------------------------------------------ barrier pieces
+    def c4_expr(self, h: Poly | AffinePoly, F: list[Poly], Z: Poly | AffinePoly) -> AffinePoly:
+        if isinstance(h, AffinePoly):
+            return h.lie(F) + h * Z
+        return AffinePoly.from_poly(lie_derivative(h, F)) + Z * h
+
+    def z_degree(self, h_deg: int, F: list[Poly]) -> int:
+        """Degree of Z in C4: ``Z h`` reaches the degree of ``dh/dx F``, and C4 has even degree."""
+        fdeg = max((p.degree() for p in F), default=1)
+        d = max(0, fdeg - 1)
+        return d + 1 if (d + h_deg) % 2 else d
+
+    def s_procedure(self, prog: SOSProgram, expr: AffinePoly, polys: tuple[Poly, ...], h_deg: int,
+                    prefix: str) -> tuple[AffinePoly, dict[str, str]]:
+        """``expr - sum_k s_k g_k`` over the set's generators (products only up to the degree of h)."""
+        top = max([h_deg + h_deg % 2] + [p.degree() for p in polys])  # an odd h: the products reach even degree
+        mults: dict[str, str] = {}
+        for k, gk in enumerate(generators(polys)):
+            if gk.degree() > top:
+                continue
+            name = f"{prefix}_s{k}"
+            sk = self.sos_mult(prog, self.mdeg(top, gk.degree()), name)
+            expr = expr - sk * gk
+            mults[f"s{k}"] = name
+        return expr, mults
+
+    def avoidance(self, prog: SOSProgram, h: AffinePoly | Poly, h_deg: int) -> list[tuple[str, dict[str, str], int]]:
+        """Add C5 for every unsafe set; returns (constraint name, multiplier names, set index)."""
+        out = []
+        for j, S in enumerate(self.P.unsafe):
+            cname = f"C5_{j}"
+            expr, mults = self.s_procedure(prog, -(_lift(h)) - self.o.eps_h, S.polys, h_deg, cname)
+            prog.add_sos(expr, cname, self.margin(expr))
+            out.append((cname, mults, j))
+        return out
+
+    def containment(self, prog: SOSProgram, h: AffinePoly | Poly, h_deg: int) -> tuple[str, dict[str, str]] | None:
+        """Add C6 for the initial set (if any)."""
+        S = self.P.initial_set
+        if S is None:
+            return None
+        expr, mults = self.s_procedure(prog, _lift(h), S.polys, h_deg, "C6")
+        prog.add_sos(expr, "C6", self.margin(expr))
+        return "C6", mults
+
+    def barrier_records(self, res: SOSResult, c5: list, c6: Any, Z: Poly, u_desc: str) -> list[CertRecord]:
+        recs = []
+        for cname, mults, j in c5:
+            recs.append(self.record("C5", cname, f"h <= -eps_h = -{self.o.eps_h:g} on unsafe set {j}", res, cname, mults,
+                                    {"set": j, "eps_h": self.o.eps_h}))
+        if c6 is not None:
+            cname, mults = c6
+            recs.append(self.record("C6", cname, "the initial set lies in {h >= 0}", res, cname, mults, {}))
+        return recs
+
+
+def _lift(p: Poly | AffinePoly) -> AffinePoly:
+    return p if isinstance(p, AffinePoly) else AffinePoly.from_poly(p)
+
+
+def _solver_settings(solver: str) -> dict[str, Any]:
+    if solver == "clarabel":
+        return {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "max_iter": 300}
+    if solver == "scs":
+        return {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000}
+    return {}
+
+
+# ---------------------------------------------------------------- the steps
+
+MARGIN_SCALES = (1.0, 30.0, 900.0)
+FACIAL_REDUCTION = True  # the retries of robust solve the reduced program (off only to show it is needed)
+
+
+def _sound(res: SOSResult, strict: bool = True, every_block: bool = False) -> bool:
+    """Float proxy of exact verifiability: each strict Gram block keeps its margin after projection.
+
+    ``strict=False`` only asks that the projected block is positive definite; ``every_block`` applies
+    that to blocks solved without a margin too (a margin-free solve has nothing to keep).
+    """
+    for g in res.grams.values():
+        # C3 (margin 0 by design) may be dropped later by the pipeline: it never makes a step unsound
+        if g.size == 0 or (g.margin <= 0 and (not every_block or g.name == "C3")):
+            continue
+        if g.projected_min_eig <= (0.25 * g.margin if strict else 0.0) or g.unrepresented != 0.0:
+            return False
+    return True
+
+
+def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
+    """Solve a step, then retry in the way that fits its failure.
+
+    - solved, but a margin does not survive projection (the answer is accurate): larger margins;
+    - infeasible *with* margins (the usual cause: the margin itself), an inaccurate answer, or a numerical
+      failure: the reduced program (forced zeros, facial reduction) with margins, then without them, kept
+      when every block stays positive definite after projection (the pipeline then checks it exactly).
+
+    A step that still fails says why (``cause``): ``infeasible`` (the margin-free program is infeasible:
+    the solver's or the reduction's certificate), ``no_interior`` (a margin-free point exists but lies on
+    the boundary of the cone; ``detail`` names the face) or ``numerical``.
+    """
+
+    def attempt(self: StepContext, scale: float, args: Any, kwargs: Any, reduce: bool = False) -> _Step:
+        self.B.margin_scale, self.B.reduce = scale, reduce and FACIAL_REDUCTION
+        try:
+            return step(self, *args, **kwargs)
+        finally:
+            self.B.margin_scale, self.B.reduce = 1.0, False
+
+    def margin_free(self: StepContext, first: _Step, args: Any, kwargs: Any) -> _Step:
+        # first the reduced program with margins (on a face with interior they are harmless), then without
+        self.B.stats["retries"] = self.B.stats.get("retries", 0) + 2
+        st = attempt(self, MARGIN_SCALES[0], args, kwargs, reduce=True)
+        if st.ok and (st.result is None or _sound(st.result)):
+            return st
+        st = attempt(self, 0.0, args, kwargs, reduce=True)
+        if st.ok and (st.result is None or _sound(st.result, strict=False, every_block=True)):
+            return st
+        if st.ok:
+            return _Step(False, "unverifiable", result=st.result, cause="no_interior", detail=face_hint(st.result))
+        if st.status == "infeasible":
+            why = st.result.message if st.result is not None and st.result.message else "the solver's certificate"
+            return _Step(False, "infeasible", result=st.result, cause="infeasible",
+                         detail=f"infeasible also without margins ({why})")
+        return _Step(False, st.status, result=st.result, cause="numerical",
+                     detail=f"with margins: {first.status}; without: {st.status}")
+
+    @functools.wraps(step)
+    def wrapper(self: StepContext, *args: Any, **kwargs: Any) -> _Step:
+        st = attempt(self, MARGIN_SCALES[0], args, kwargs)
+        if st.ok and (st.result is None or _sound(st.result)):
+            return st
+        if not st.ok or st.result is None or st.result.status != "optimal" or "solved by" in st.result.message:
+            return margin_free(self, st, args, kwargs)
+        first = st
+        for scale in MARGIN_SCALES[1:]:
+            self.B.stats["retries"] = self.B.stats.get("retries", 0) + 1
+            st = attempt(self, scale, args, kwargs)
+            if st.ok and (st.result is None or _sound(st.result)):
+                return st
+            if not st.ok or st.result is None or st.result.status != "optimal":
+                break
+        if first.result is not None and _sound(first.result, strict=False):
+            return first
+        return margin_free(self, first, args, kwargs)
+
+    return wrapper
+
+
+def face_hint(res: SOSResult | None) -> str:
+    """Where a margin-free answer touches the boundary: the near-null directions of its singular Gram blocks.
+
+    A direction along one monomial is a coordinate face the reduction did not find; any other (e.g. along
+    ``x1 - x3``) is a face that needs a Gram matrix in a non-monomial basis.
+    """
+    if res is None:
+        return ""
+    if res.faces:
+        return "; ".join(res.faces[:3])
+    out = []
+    for g in res.grams.values():
+        if g.size == 0 or g.projected_min_eig > 0:
+            continue
+        w, U = np.linalg.eigh(g.gram)
+        scale = max(float(np.abs(w).max()), 1e-300)
+        null = U[:, w <= 1e-7 * scale]
+        if null.shape[1] == 0:
+            null = U[:, :1]
+        v = null[:, 0]
+        v = v / v[np.argmax(np.abs(v))]
+        terms = [(c, m) for c, m in zip(v, g.basis.tolist()) if abs(c) > 1e-3]
+        names = res.names if res.names else tuple(f"x{i + 1}" for i in range(g.basis.shape[1]))
+        text = " + ".join(f"{c:.3g}*{_mono(m, names)}" for c, m in terms).replace("+ -", "- ")
+        kind = "a coordinate face" if len(terms) == 1 else "not a coordinate face"
+        out.append(f"{g.name}: Gram singular along m = {text} ({kind}, dimension {null.shape[1]})")
+    return "; ".join(out[:3])
+
+
+def _mono(e: list[int], names: tuple[str, ...]) -> str:
+    parts = [n if k == 1 else f"{n}^{k}" for n, k in zip(names, e) if k]
+    return "*".join(parts) or "1"
+
+
+def suggestion(st: _Step | None, raise_what: str) -> str:
+    """What to change, following the cause of the failure."""
+    if st is None or st.cause in ("", "infeasible"):
+        return f"raise {raise_what}"
+    if st.cause == "no_interior":
+        return (f"the program has no strictly feasible point (see the face above); raising {raise_what} may not "
+                "help: change the problem (e.g. localize with a safe set) or the degrees so that the face disappears")
+    return f"a numerical failure: try options.solver (scs, mosek) or options.scale_states; or raise {raise_what}"
+
+
+def describe(st: _Step) -> str:
+    """The real cause of a failed step, for messages."""
+    if st.cause == "infeasible":
+        return f"infeasible ({st.detail})"
+    if st.cause == "no_interior":
+        return "no interior: a margin-free solution exists only on the boundary of the SOS cone" + (
+            f"; {st.detail}" if st.detail else "")
+    if st.cause == "numerical":
+        return f"numerical ({st.detail})"
+    return st.status
+
+
+class StepContext:
+    """What every step needs: the problem, its builder, degrees and box moments."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.P = problem
+        self.B = _Builder(problem)
+        self.o = problem.options
+        self.deg = problem.degrees
+        self.names = problem.states
+        self.n = problem.n
+        self.trivial = not problem.unsafe
+        self.moments_cache: dict[bytes, np.ndarray] = {}
+
+    # ------------------------------------------------------------ utilities
+    def moments(self, exps: np.ndarray) -> np.ndarray:
+        key = exps.tobytes() + bytes(str(exps.shape), "ascii")
+        if key not in self.moments_cache:
+            self.moments_cache[key] = moment_vector(exps, self.P.domain)
+        return self.moments_cache[key]
+
+    def int_box(self, p: Poly) -> float:
+        return float(self.moments(p.exps) @ p.coefs) if p.nterms else 0.0
+
+    def trivial_h(self) -> Poly:
+        return Poly.constant(self.names, 1.0)
+

@@ -1,9 +1,13 @@
-"""`safepi batch`: solve + verify (+ simulate) every problem of a directory, in parallel, and summarize.
+"""`safepi batch`: solve + verify (+ simulate) every problem of a directory, on Dask, and summarize.
 
-For every problem YAML in a directory (files with a ``claim:`` section are verify inputs and are skipped),
-one worker process runs :func:`safepi_cli.pipeline.solve`, then :func:`safepi_cli.verify.verify_result` on
-the written result file, then ``safepi_cli.simulate.simulate_result`` (when there is a policy). The parent
-prints one progress line per problem and writes ``OUT/summary.json`` and ``OUT/summary.md``.
+For every problem YAML in a directory (files with a ``claim:`` section are verify inputs and are skipped), one
+task of :mod:`safepi_cli.executor` (an isolated child process with a timeout and a memory limit, on a local
+or remote Dask cluster) runs :func:`safepi_cli.task.run_task` on the file's text: solve, exact verification,
+simulation. The client prints one progress line per finished problem, writes ``OUT/<name>/result.json`` and
+rewrites ``OUT/summary.json`` and ``OUT/summary.md`` after every finished problem (unfinished ones are listed
+as ``pending``), so a crash, a hang or an interrupt costs at most the rows not yet finished. A crashed or
+timed-out problem is one failed row (status ``crashed`` / ``timeout``). Two files with the same ``name:``
+are an input error (they would write the same result directory).
 
 The ``expect:`` section of a problem file (any mapping; the keys below are the ones checked by
 ``--check``; unknown keys are reported, never silently ignored):
@@ -34,22 +38,20 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
-import traceback
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from .errors import InputError, SafepiError
+from .errors import InputError
+from .executor import ExecutorSettings, Tick, check_settings, execute
+from .isolate import Outcome
+from .task import TIER_ORDER, ProblemTask, empty_row, jsonable, store_document
 
 PROFILES = ("quick", "full")
 QUICK_CAPS = {"max_iterations": 3, "alternation_rounds": 2, "barrier_rounds": 3}
-TIER_ORDER = ("exact", "rigorous", "numeric", "failed")
+FAILED_STATUSES = ("crashed", "timeout", "error", "input_error")
 EXPECT_KEYS = {
     "status", "reason", "delta", "tier", "int_V_max", "int_V_min", "int_V_published", "safe_volume_min",
     "safe_volume_published", "iterations_min", "J_ratio_max", "barrier_degree_published", "note", "quick",
@@ -118,191 +120,6 @@ def expectations(expect: dict[str, Any], profile: str) -> dict[str, Any]:
     if profile == "quick" and isinstance((expect or {}).get("quick"), dict):
         exp.update(expect["quick"])
     return exp
-
-
-# ---------------------------------------------------------------- one problem (runs in a worker)
-
-
-def _solver_times(data: dict[str, Any]) -> dict[str, float]:
-    """Formulate / compile / solve seconds of every SOS program of the run (``timing`` of the result file).
-
-    Older result files without ``timing``: the programs whose certificates were kept.
-    """
-    tm = data.get("timing")
-    if isinstance(tm, dict) and "solve" in tm:
-        return {k: float(tm.get(k, 0.0)) for k in ("formulate", "compile", "solve", "programs")}
-    fo = co = so = 0.0
-    n = 0
-    for it in data.get("iterates", []) or []:
-        seen = set()
-        for c in it.get("certificates", []) or []:
-            s = c.get("solver") or {}
-            key = (s.get("name"), s.get("status"), s.get("iterations"), s.get("formulate_time"),
-                   s.get("compile_time"), s.get("solve_time"))
-            if key in seen:
-                continue
-            seen.add(key)
-            fo += float(s.get("formulate_time") or 0.0)
-            co += float(s.get("compile_time") or 0.0)
-            so += float(s.get("solve_time") or 0.0)
-            n += 1
-    return {"formulate": fo, "compile": co, "solve": so, "programs": n}
-
-
-def _worst_tier(tiers: list[str]) -> str | None:
-    if not tiers:
-        return None
-    return max(tiers, key=lambda t: TIER_ORDER.index(t) if t in TIER_ORDER else len(TIER_ORDER))
-
-
-def _num(x: Any) -> float | None:
-    if x is None or isinstance(x, bool):
-        return None
-    if isinstance(x, str):
-        return math.inf if x == "inf" else None
-    try:
-        return float(x)
-    except (TypeError, ValueError):
-        return None
-
-
-def run_one(path: str, out: str, profile: str = "full") -> dict[str, Any]:
-    """Solve, verify and (with a policy) simulate one problem; never raises: errors go into the row."""
-    import yaml
-
-    t0 = time.perf_counter()
-    row: dict[str, Any] = {"file": str(path), "problem": Path(path).stem, "profile": profile, "n": None, "m": None,
-                           "status": "error", "message": "", "iterations": 0, "int_V": None, "int_V_history": [],
-                           "delta": None, "safe_volume": None, "tier": None, "verify_ok": None,
-                           "J_ratio_median": None, "simulation": "not run", "overrides": {}, "expect": {},
-                           "times": {}}
-    times = {"formulate": 0.0, "solve": 0.0, "verify": 0.0, "simulate": 0.0}
-    try:
-        from .pipeline import solve
-        from .result import read_result
-        from .spec import load_problem
-        from .verify import verify_result
-
-        try:
-            raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-            raise InputError(f"{path}: cannot read: {exc}") from None
-        raw_opts = raw.get("options") if isinstance(raw, dict) and isinstance(raw.get("options"), dict) else {}
-        overrides = profile_overrides(raw_opts, profile)
-        row["overrides"] = overrides
-        prob = load_problem(path, overrides or None)
-        row.update(problem=prob.name, n=prob.n, m=prob.m, expect=prob.expect)
-        outcome = solve(prob, out)
-        res = outcome.result
-        row["status"], row["message"] = res.status, res.message
-        row["notes"] = list(res.notes)
-        row["result"] = str(outcome.path)
-        its = res.iterates
-        row["iterations"] = max(len(its) - 1, 0) if its else 0
-        row["certified_iterates"] = len(its)
-        row["int_V_history"] = [it.int_V for it in its]
-        fin = res.final
-        if fin is not None:
-            row["int_V"] = fin.int_V
-            row["delta"] = float(fin.delta)
-            row["safe_volume"] = _num(fin.safe_area if fin.safe_area is None or math.isfinite(fin.safe_area)
-                                      else "inf")
-            row["barrier_degree"] = fin.h.degree()
-        st = _solver_times(outcome.data)
-        times["formulate"] = st["formulate"] + st["compile"]
-        times["solve"] = st["solve"]
-        times["programs"] = st["programs"]
-        times["verify"] = outcome.verify_seconds
-        t_solve_wall = outcome.wall
-        # independent verification of the written file
-        tv = time.perf_counter()
-        data = read_result(outcome.path)
-        rep = verify_result(data)
-        times["verify"] += time.perf_counter() - tv
-        row["tier"] = _worst_tier([c.tier for c in rep.checks])
-        # a run that certified nothing has nothing to verify; that is its status, not a verification failure
-        row["verify_ok"] = rep.ok or not its
-        row["verify_failures"] = [f"iterate {c.iterate} {c.id}: {c.detail}" for c in rep.checks if not c.ok][:5]
-        from .simulate import simulate_result
-
-        if not its or fin is None or fin.policy is None:
-            row["simulation"] = "skipped (no policy)"
-        else:
-            ts = time.perf_counter()
-            try:
-                sres = simulate_result(data)
-                row["simulation"] = "ok"
-                row.update(_sim_summary(sres, data))
-            except SafepiError as exc:
-                row["simulation"] = f"failed: {exc}"
-            except Exception as exc:  # noqa: BLE001 - a simulation crash is reported; the certificate stands
-                row["simulation"] = f"crashed: {type(exc).__name__}: {exc}"
-            times["simulate"] = time.perf_counter() - ts
-        times["other"] = max(t_solve_wall - times["formulate"] - times["solve"] - outcome.verify_seconds, 0.0)
-    except SafepiError as exc:
-        row["status"] = "failed" if row["status"] == "error" and not isinstance(exc, InputError) else row["status"]
-        if isinstance(exc, InputError):
-            row["status"] = "input_error"
-        row["message"] = str(exc)
-    except Exception as exc:  # noqa: BLE001 - one problem's crash must not stop the batch
-        row["status"] = "crashed"
-        row["message"] = f"{type(exc).__name__}: {exc}"
-        row["traceback"] = traceback.format_exc(limit=6)
-    times["wall"] = time.perf_counter() - t0
-    solver = times["solve"]
-    times["total_over_solver"] = (times["wall"] / solver) if solver > 0 else None
-    row["times"] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in times.items()}
-    return row
-
-
-def _median(vals: list[float]) -> float | None:
-    vals = sorted(v for v in vals if v is not None and math.isfinite(v))
-    if not vals:
-        return None
-    k = len(vals)
-    return vals[k // 2] if k % 2 else 0.5 * (vals[k // 2 - 1] + vals[k // 2])
-
-
-def _sim_summary(sres: Any, data: dict[str, Any]) -> dict[str, Any]:
-    """Median J/J_opt per controller, bound violations and unsafe entries from ``simulate_result``'s dict.
-
-    Unsafe entries count only for runs of the certified policy that start in the safe set {h >= 0}: from
-    outside it nothing is claimed (those runs are counted separately).
-    """
-    out: dict[str, Any] = {"J_ratio_median": None, "J_ratio_by_controller": {}, "bound_violations": None,
-                           "safe_entered_unsafe": None}
-    if not isinstance(sres, dict):
-        return out
-    runs = [r for r in sres.get("runs", []) or [] if isinstance(r, dict)]
-    cert = sres.get("certified_controller") or "safe"
-    by: dict[str, list[float]] = {}
-    for r in runs:
-        v = _num(r.get("J_over_J_opt"))
-        if v is not None:
-            by.setdefault(str(r.get("controller")), []).append(v)
-    out["J_ratio_by_controller"] = {k: _median(v) for k, v in by.items()}
-    out["J_ratio_median"] = out["J_ratio_by_controller"].get(cert)
-    bv = sres.get("bound_violations")
-    out["bound_violations"] = len(bv) if isinstance(bv, list) else None
-    h = None
-    fin = data.get("final") or {}
-    if fin.get("barrier") is not None:
-        from .result import poly_from_json
-
-        h = poly_from_json(fin["barrier"], tuple(data["problem"]["states"]), "final.barrier")
-    inside = outside = 0
-    for r in runs:
-        if r.get("controller") != cert or not r.get("entered_unsafe"):
-            continue
-        x0 = r.get("x0")
-        if h is not None and x0 is not None and float(h.evaluate(np.asarray([x0], dtype=float))[0]) < 0:
-            outside += 1
-        else:
-            inside += 1
-    out["safe_entered_unsafe"] = inside
-    out["outside_entered_unsafe"] = outside
-    out["sim_ok"] = sres.get("ok")
-    return out
 
 
 # ---------------------------------------------------------------- checking
@@ -395,51 +212,102 @@ def run_batch(
     out: str | Path,
     jobs: int = 2,
     profile: str = "full",
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[Tick], None] | None = None,
+    settings: ExecutorSettings | None = None,
+    force: bool = False,
 ) -> BatchResult:
-    """Run every problem of ``directory`` in ``jobs`` worker processes; write the summaries to ``out``."""
+    """Run every problem of ``directory`` on the executor; write the results and the summaries to ``out``.
+
+    ``settings`` (workers, scheduler, timeout, memory limit) default to ``jobs`` local workers. A problem that
+    is not certified never replaces a certified ``result.json`` (it is written beside it) unless ``force``.
+    """
     if profile not in PROFILES:
         raise InputError(f"--profile: must be one of {', '.join(PROFILES)}, got {profile!r}")
-    if jobs < 1:
-        raise InputError(f"--jobs: must be at least 1, got {jobs}")
+    settings = settings or ExecutorSettings(workers=jobs)
+    check_settings(settings)
     files = discover(directory)
     if not files:
         raise InputError(f"{directory}: no problem files (*.yaml) to run")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    say = progress or (lambda _s: None)
     t0 = time.perf_counter()
-    rows: list[dict[str, Any]] = []
-    total = len(files)
-    os.environ.setdefault("RUST_BACKTRACE", "0")
-    if jobs == 1:
-        for p in files:
-            row = run_one(str(p), str(out), profile)
-            _finish(row, profile)
-            rows.append(row)
-            say(_line(len(rows), total, row))
-    else:
-        with ProcessPoolExecutor(max_workers=min(jobs, total)) as ex:
-            futs = {ex.submit(run_one, str(p), str(out), profile): p for p in files}
-            for fut in as_completed(futs):
-                p = futs[fut]
-                try:
-                    row = fut.result()
-                except (KeyboardInterrupt, SystemExit):
-                    raise
-                except BaseException as exc:  # noqa: BLE001 - a worker died (e.g. a solver abort)
-                    row = {"file": str(p), "problem": p.stem, "status": "crashed", "iterations": 0,
-                           "message": f"worker process died: {type(exc).__name__}: {exc}", "times": {}, "expect": {}}
-                _finish(row, profile)
-                rows.append(row)
-                say(_line(len(rows), total, row))
-    order = {str(p): k for k, p in enumerate(files)}
-    rows.sort(key=lambda r: order.get(r["file"], 0))
-    wall = time.perf_counter() - t0
-    failed = [f"{r['problem']}: {'; '.join(r['missed'])}" for r in rows if r["missed"]]
-    res = BatchResult(rows, out, profile, wall, failed)
+    rows: dict[str, dict[str, Any]] = {}
+    tasks: list[ProblemTask] = []
+    for p, (text, name, raw_opts) in zip(files, _read_all(files)):
+        if text is None:  # unreadable: its row says why, nothing to run
+            rows[str(p)] = dict(empty_row(ProblemTask(p.stem, "", str(p))), status="input_error", message=name)
+            continue
+        t = ProblemTask(key=name, text=text, source=str(p), overrides=profile_overrides(raw_opts, profile))
+        tasks.append(t)
+        rows[str(p)] = dict(empty_row(t), status="pending", message="not finished")
+    for r in rows.values():
+        if r["status"] != "pending":
+            _finish(r, profile)
+    out.mkdir(parents=True, exist_ok=True)
+    say = progress or (lambda _t: None)
+    done = failed = 0
+    res = BatchResult(list(rows.values()), out, profile, 0.0)
+    write_summaries(res)
+    for task, outcome in execute(tasks, settings):
+        row = outcome_row(task, outcome, out / task.key, force=force)
+        _finish(row, profile)
+        rows[task.source] = row
+        done += 1
+        failed += row["status"] in FAILED_STATUSES
+        res = BatchResult(list(rows.values()), out, profile, time.perf_counter() - t0)
+        write_summaries(res)
+        say(Tick(_line(done, len(tasks), row), done, len(tasks), failed))
+    res.failed_checks = [f"{r['problem']}: {'; '.join(r['missed'])}" for r in res.rows if r.get("missed")]
     write_summaries(res)
     return res
+
+
+def _read_all(files: list[Path]) -> list[tuple[str | None, str, dict[str, Any]]]:
+    """(text, name, options) of every file, or (None, message, {}); two files with one name: an input error."""
+    import yaml
+
+    out: list[tuple[str | None, str, dict[str, Any]]] = []
+    seen: dict[str, Path] = {}
+    for p in files:
+        try:
+            text = p.read_text(encoding="utf-8")
+            raw = yaml.safe_load(text)
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+            out.append((None, f"{p}: cannot read: {exc}", {}))
+            continue
+        raw = raw if isinstance(raw, dict) else {}
+        name = raw.get("name", p.stem)
+        name = name if isinstance(name, str) and name not in ("", ".", "..") and "/" not in name else p.stem
+        if name in seen:
+            raise InputError(f"{p}: name: {name!r} is also the name of {seen[name]}; both would write "
+                             f"{name}/result.json (give each problem its own name)")
+        seen[name] = p
+        opts = raw.get("options") if isinstance(raw.get("options"), dict) else {}
+        out.append((text, name, opts))
+    return out
+
+
+def outcome_row(task: ProblemTask, outcome: Outcome, directory: Path, force: bool = False,
+                extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The summary row of a finished task; writes its result document into ``directory`` (client side)."""
+    if not outcome.ok:
+        row = empty_row(task)
+        row["status"] = outcome.failure if outcome.failure in ("timeout",) else "crashed"
+        row["message"] = outcome.message.splitlines()[0] if outcome.message else outcome.failure
+        if outcome.failure == "error":
+            row["traceback"] = outcome.message
+        row["times"] = {"wall": round(outcome.seconds, 4)}
+        return row
+    row = dict(outcome.value["row"])
+    row.setdefault("times", {})["task"] = round(outcome.seconds, 4)
+    solver = (row.get("times") or {}).get("solve")
+    row["times"]["total_over_solver"] = (row["times"]["wall"] / solver) if solver else None
+    doc = outcome.value.get("document")
+    if doc is not None:
+        path, note = store_document(directory, doc, force=force, extra=extra)
+        row["result"] = str(path)
+        if note:
+            row.setdefault("notes", []).append(note)
+    return row
 
 
 def _finish(row: dict[str, Any], profile: str) -> None:
@@ -496,7 +364,7 @@ def write_summaries(res: BatchResult) -> None:
         "ok": res.ok,
         "problems": res.rows,
     }
-    write_json_atomic(res.out / "summary.json", _jsonable(summary))
+    write_json_atomic(res.out / "summary.json", jsonable(summary))
     lines = [f"# safepi batch summary (profile {res.profile}, {len(res.rows)} problems, {res.wall:.1f} s)", ""]
     lines.append("| " + " | ".join(COLUMNS) + " |")
     lines.append("|" + "---|" * len(COLUMNS))
@@ -523,25 +391,6 @@ def write_summaries(res: BatchResult) -> None:
         lines.append(f"- **{r['problem']}**")
         lines += [f"  - {s}" for s in items]
     (res.out / "summary.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float):
-        if math.isnan(x):
-            return None
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        return x
-    if isinstance(x, (str, int, bool)) or x is None:
-        return x
-    try:
-        return float(x)
-    except (TypeError, ValueError):
-        return str(x)
 
 
 def load_summary(path: str | Path) -> dict[str, Any]:

@@ -232,23 +232,68 @@ def plot(
     _run(body)
 
 
+WORKERS_HELP = "worker processes of a local Dask cluster (1: no cluster, tasks run one after another)"
+SCHEDULER_HELP = "address of a running Dask scheduler, e.g. tcp://HOST:8786 (then --workers is ignored)"
+TIMEOUT_HELP = "wall-clock seconds per problem before its process is killed (0: no limit)"
+MEMORY_HELP = "address-space limit per problem, e.g. 8GiB (0: none; default: RAM / workers)"
+
+
+def _executor_settings(workers: int, scheduler: str | None, timeout: float, memory: str | None) -> Any:
+    from .executor import ExecutorSettings, parse_memory
+
+    return ExecutorSettings(workers=workers, scheduler=scheduler, timeout=timeout, memory=parse_memory(memory))
+
+
+def _with_progress(con: Any, quiet: bool, run: Callable[[Callable[[Any], None]], Any]) -> Any:
+    """Call ``run(progress)`` with one printed line per finished task and a rich progress bar below them."""
+    if quiet:
+        return run(lambda _t: None)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("failed {task.fields[failed]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    with Progress(*cols, console=con, transient=False) as bar:
+        job = bar.add_task("tasks", total=None, failed=0)
+
+        def progress(t: Any) -> None:
+            bar.console.print(t.line, soft_wrap=True, markup=False, highlight=False)
+            bar.update(job, completed=t.done, total=t.total, failed=t.failed)
+
+        return run(progress)
+
+
 @app.command()
 def batch(
     directory: Path = typer.Argument(..., help="directory of problem YAML files (files with claim: are skipped)"),
-    jobs: int = typer.Option(2, "--jobs", "-j", help="worker processes"),
+    jobs: int = typer.Option(2, "--jobs", "-j", "--workers", help=WORKERS_HELP),
+    scheduler: str = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    timeout: float = typer.Option(1800.0, "--timeout", help=TIMEOUT_HELP),
+    memory: str = typer.Option(None, "--memory-limit", help=MEMORY_HELP),
     out: Path = typer.Option(Path("results/batch"), "--out", help="output directory (summary.md, summary.json)"),
     check: bool = typer.Option(False, "--check", help="exit 1 when a problem misses its expect: section"),
     profile: str = typer.Option("full", "--profile", help="quick (capped iterations, for CI) | full"),
+    force: bool = typer.Option(False, "--force", help="a failed run may replace a certified result.json"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress lines"),
 ) -> None:
-    """Solve + verify (+ simulate) every problem of a directory in parallel; write summary.md and summary.json."""
+    """Solve + verify (+ simulate) every problem of a directory on Dask; write summary.md and summary.json.
+
+    Each problem runs in its own process with a timeout and a memory limit: a crash or a hang is one failed row.
+    """
 
     def body() -> int:
         from .batch import run_batch
 
         con = _console(quiet)
-        res = run_batch(directory, out, jobs=jobs, profile=profile, progress=lambda s: con.print(s, soft_wrap=True,
-                                                                                                 markup=False))
+        settings = _executor_settings(jobs, scheduler, timeout, memory)
+        res = _with_progress(con, quiet, lambda progress: run_batch(directory, out, profile=profile, progress=progress,
+                                                                    settings=settings, force=force))
         con.print(f"wrote {res.out / 'summary.md'} and {res.out / 'summary.json'} ({res.wall:.1f} s)")
         for s in res.failed_checks:
             typer.echo(f"missed: {s}", err=True)

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 from safepi_cli.batch import check_row, discover, expectations, profile_overrides, run_batch
 from safepi_cli.cli import app
 from safepi_cli.errors import InputError
+from safepi_cli.executor import Tick
 
 SCALAR = """
 name: {name}
@@ -63,10 +64,10 @@ def test_profile_overrides_only_cap() -> None:
 
 
 def test_batch_summary_fields(corpus: dict[str, Path], tmp_path: Path) -> None:
-    lines: list[str] = []
+    lines: list[Tick] = []
     res = run_batch(corpus["met"], tmp_path / "out", jobs=1, profile="full", progress=lines.append)
     assert res.ok, res.failed_checks
-    assert len(lines) == 1 and "scalar_met" in lines[0]
+    assert len(lines) == 1 and "scalar_met" in lines[0].line and (lines[0].done, lines[0].total) == (1, 1)
     data = json.loads((tmp_path / "out" / "summary.json").read_text())
     (row,) = data["problems"]
     for key in ("problem", "n", "m", "status", "iterations", "int_V", "int_V_published", "delta", "safe_volume",

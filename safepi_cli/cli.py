@@ -302,6 +302,47 @@ def batch(
     _run(body)
 
 
+@app.command()
+def sweep(
+    problem: Path = typer.Argument(..., help="the problem YAML file to vary"),
+    set_: list[str] = typer.Option(None, "--set", help="PATH=V1,V2,...: a field by its dotted path and its values (YAML)"),
+    grid: Path = typer.Option(None, "--grid", help="a grid file {mode: product|zip, axes: {PATH: [values]}}"),
+    zip_: bool = typer.Option(False, "--zip", help="pair the axes (all of one length) instead of their product"),
+    out: Path = typer.Option(Path("results/sweep"), "--out", help="output directory (one subdirectory per variant)"),
+    workers: int = typer.Option(os.cpu_count() or 1, "--workers", "-j", "--jobs", help=WORKERS_HELP),
+    scheduler: str = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    timeout: float = typer.Option(1800.0, "--timeout", help=TIMEOUT_HELP),
+    memory: str = typer.Option(None, "--memory-limit", help=MEMORY_HELP),
+    force: bool = typer.Option(False, "--force", help="re-run variants that are up to date"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress lines"),
+) -> None:
+    """Solve + verify + simulate every variant of a problem (a grid of field values) on Dask.
+
+    Writes OUT/<variant>/{problem.yaml,result.json}, OUT/summary.{md,json} and OUT/sweep.png. Exit 0 when every
+    variant is certified, 1 otherwise, 2 on bad input (an invalid variant names the variant and the field).
+    """
+
+    def body() -> int:
+        from .sweep import load_grid, parse_set, run_sweep
+
+        axes, mode = load_grid(grid) if grid is not None else ([], "product")
+        if zip_:
+            mode = "zip"
+        axes = axes + [parse_set(s) for s in set_ or []]
+        con = _console(quiet)
+        settings = _executor_settings(workers, scheduler, timeout, memory)
+        res = _with_progress(con, quiet, lambda progress: run_sweep(problem, axes, out, mode=mode, settings=settings,
+                                                                    force=force, progress=progress))
+        con.print(f"{len(res.rows)} variants ({res.skipped} up to date), {len(res.failed)} not certified; wrote "
+                  f"{res.out / 'summary.md'}, {res.out / 'summary.json'}"
+                  + (f", {res.figure}" if res.figure else "") + f" ({res.wall:.1f} s)", soft_wrap=True)
+        if res.figure_error:
+            typer.echo(f"warning: sweep.png not drawn: {res.figure_error}", err=True)
+        return 0 if not res.failed else 1
+
+    _run(body)
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 

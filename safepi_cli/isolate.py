@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-PRELOAD = ["safepi_cli.task"]
+PRELOAD = ["__main__", "safepi_cli.task"]
 FAULT_ENV = "SAFEPI_TEST_FAULT"  # test-only hook: "abort:LABEL,hang:LABEL" (see tests/test_executor.py)
 
 

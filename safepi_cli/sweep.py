@@ -183,6 +183,9 @@ def set_path(data: dict[str, Any], path: str, value: Any) -> None:
                 node[part] = value
             else:
                 if node.get(part) is None:
+                    if re.fullmatch(r"\d+", parts[depth + 1]):
+                        raise InputError(f"--set {path}: unknown path: {at} is not in the file (no item "
+                                         f"{parts[depth + 1]} to set)")
                     node[part] = {}
                 node = node[part]
         elif isinstance(node, list):

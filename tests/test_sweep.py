@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+import yaml
 from typer.testing import CliRunner
 
 from safepi_cli.cli import app
@@ -122,4 +123,6 @@ def test_variant_text_round_trips(tmp_path: Path) -> None:
     base = tmp_path / "scalar.yaml"
     base.write_text(SCALAR, encoding="utf-8")
     (v,) = make_variants(base, [parse_set("simulate.initial_states=[[0.5], [-0.5]]")], out=tmp_path / "o")
-    assert v.key.startswith("initial_states=h") and "initial_states: [[0.5], [-0.5]]" in v.text
+    assert v.key.startswith("initial_states=h")  # a list value: a short hash in the directory name
+    data = yaml.safe_load(v.text)
+    assert data["simulate"]["initial_states"] == [[0.5], [-0.5]] and data["cost"] == {"q": "0.01*x**2 + 0.01*x**4", "R": 1}

@@ -34,13 +34,15 @@ class ExecutorSettings:
 
     ``workers``: local worker processes (ignored with ``scheduler``); ``scheduler``: a Dask scheduler address
     such as ``tcp://host:8786``; ``timeout``: wall seconds per task (None or 0: none); ``memory``: bytes of
-    address space per task (None: :func:`default_memory`).
+    address space per task (None: :func:`default_memory`); ``dask``: use a LocalCluster even for one worker
+    (None: only for more than one).
     """
 
     workers: int = 1
     scheduler: str | None = None
     timeout: float | None = DEFAULT_TIMEOUT
     memory: int | None = None
+    dask: bool | None = None
 
     def limits(self) -> Limits:
         mem = self.memory if self.memory is not None else default_memory(self.workers if not self.scheduler else 1)
@@ -122,7 +124,7 @@ def execute(tasks: list[Any], settings: ExecutorSettings) -> Iterator[tuple[Any,
     limits = settings.limits()
     if not tasks:
         return
-    if settings.scheduler is None and settings.workers == 1:
+    if settings.scheduler is None and not (settings.dask if settings.dask is not None else settings.workers > 1):
         for t in tasks:
             yield t, remote(t, limits, __version__)
         return

@@ -184,7 +184,7 @@ def encode_output(row: dict[str, Any], data: dict[str, Any] | None) -> dict[str,
     text = None
     if data is not None:
         try:
-            text = json.dumps(jsonable(data), indent=1, allow_nan=False)
+            text = json.dumps(jsonable(data), allow_nan=False)  # compact: the client writes it indented
         except (ValueError, TypeError, RecursionError) as exc:
             row["status"], row["message"] = "crashed", f"the result document cannot be encoded: {exc}"
         if text is not None and len(text) > MAX_DOCUMENT:

@@ -1,0 +1,75 @@
+"""Sweep benchmark: a 16-variant sweep of Example 1 (solve + exact verify + simulate per variant) run with the
+executor in three set-ups, measured in one run:
+
+* ``1, no Dask``  - one worker, tasks one after another in isolated children of this process;
+* ``1, Dask``     - a LocalCluster of one worker process;
+* ``2, Dask``     - a LocalCluster of two worker processes.
+
+Per set-up: wall time, the sum of the tasks' own times (measured inside each task's process), the speed-up
+against ``1, no Dask``, and the overhead per task::
+
+    overhead per task = (workers * wall - sum of task times) / tasks
+
+i.e. everything that is not the task's own work: cluster start-up, scheduling, forking the isolated child,
+sending the problem and the result document, writing files and summaries, and idle workers at the tail.
+``isolation`` is the part measured on the worker around each task (fork, IPC, temporary directory).
+
+    .venv/bin/python benchmarks/sweep.py [--problem problems/example1.yaml] [--out results/bench_sweep]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from safepi_cli.executor import ExecutorSettings  # noqa: E402
+from safepi_cli.sweep import parse_set, run_sweep  # noqa: E402
+
+AXES = ["cost.R=0.02,0.05,0.1,0.2", "options.eps_h=0.001,0.003,0.01,0.03"]
+SETUPS = (("1, no Dask", 1, False), ("1, Dask", 1, True), ("2, Dask", 2, True))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--problem", default="problems/example1.yaml")
+    ap.add_argument("--out", default="results/bench_sweep")
+    a = ap.parse_args()
+    axes = [parse_set(s) for s in AXES]
+    rows = []
+    for label, workers, dask in SETUPS:
+        out = Path(a.out) / label.replace(", ", "_").replace(" ", "_")
+        t0 = time.perf_counter()
+        res = run_sweep(a.problem, axes, out, settings=ExecutorSettings(workers=workers, dask=dask), force=True,
+                        plot=False)
+        wall = time.perf_counter() - t0
+        n = len(res.rows)
+        task = sum(float((r.get("times") or {}).get("wall") or 0) for r in res.rows)
+        iso = sum(float((r.get("times") or {}).get("task") or 0) - float((r.get("times") or {}).get("wall") or 0)
+                  for r in res.rows) / n
+        bad = [r["variant"] for r in res.rows if r.get("status") != "certified"]
+        rows.append((label, workers, n, wall, task, iso, bad))
+        print(f"{label}: {n} variants in {wall:.1f} s ({len(bad)} not certified)", flush=True)
+    base = rows[0][3]
+    print(f"\n16-variant sweep of {a.problem} ({' x '.join(AXES)}); load average before: "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}, {os.cpu_count()} cores")
+    head = (f"{'set-up':<12} {'wall s':>8} {'sum task s':>10} {'mean task s':>11} {'speed-up':>8} "
+            f"{'overhead/task s':>15} {'overhead %':>10} {'isolation s':>11}")
+    print(head)
+    print("-" * len(head))
+    for label, workers, n, wall, task, iso, _bad in rows:
+        over = (workers * wall - task) / n
+        mean = task / n
+        print(f"{label:<12} {wall:8.1f} {task:10.1f} {mean:11.2f} {base / wall:8.2f} {over:15.3f} "
+              f"{100 * over / mean:9.1f}% {iso:11.3f}")
+    print("\noverhead/task = (workers x wall - sum of task times) / tasks: start-up, scheduling, isolation, I/O, "
+          "idle tail; isolation = fork + IPC + temporary directory per task, measured on the worker.")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -5,8 +5,8 @@ only the child: the caller gets an :class:`Outcome` naming what happened, never 
 forked from a ``multiprocessing`` *forkserver* that has already imported the solver stack
 (:data:`PRELOAD`), so isolating a task costs milliseconds rather than an interpreter start.
 
-The child sets ``RLIMIT_AS`` (the memory limit) and ``RLIMIT_CPU`` (a backstop that the kernel enforces even if
-this parent dies) before calling the function; the parent waits at most ``timeout`` seconds and then kills it.
+The child sets ``RLIMIT_AS`` (the memory limit), ``RLIMIT_CPU`` (a backstop the kernel enforces even if this
+parent dies) and, on Linux, dies with its parent; the parent waits at most ``timeout`` seconds, then kills it.
 """
 
 from __future__ import annotations
@@ -96,8 +96,19 @@ def _fault(label: str) -> str | None:
     return None
 
 
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this child when its parent (the forkserver, which ends with its worker) dies."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def _child(conn: Any, fn: Callable[[Any], Any], arg: Any, limits: Limits, fault: str | None) -> None:
     try:
+        _die_with_parent()
         if limits.memory:
             resource.setrlimit(resource.RLIMIT_AS, (int(limits.memory), int(limits.memory)))
         if limits.timeout:

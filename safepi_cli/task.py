@@ -272,23 +272,36 @@ def store_document(directory: str | Path, text: str, force: bool = False,
                    extra: dict[str, Any] | None = None) -> tuple[Path, str]:
     """Write a task's result document (client side) as ``directory/result.json``; (path written, note).
 
-    A run that is not certified never replaces a certified result: it goes to ``result.failed.json`` beside it
-    (unless ``force``). ``extra``: top-level fields added to the document (e.g. the sweep parameters).
+    As in `safepi solve`: a run never replaces a result holding certified iterates (status ``certified`` or
+    ``no_cost_bound``) unless it ends certified or with the same status, or ``force``; otherwise it is written
+    beside it as ``result.new.json``. ``extra``: top-level fields added (e.g. the sweep parameters). The
+    recorded path of the problem YAML relative to the result (``problem.file_from_result``, when the document
+    has one) is recomputed for where the client writes it, since the worker solved in a temporary directory.
     """
+    import os
+
     from .result import write_json_atomic
 
     data = json.loads(text)
     if extra:
         data.update(extra)
     target = Path(directory) / "result.json"
+    prob = data.get("problem")
+    if isinstance(prob, dict) and "file_from_result" in prob:
+        src = Path(str(prob.get("file") or ""))
+        prob["file_from_result"] = (os.path.relpath(src.resolve(), target.parent.resolve())
+                                    if prob.get("file") and src.is_file() else None)
     note = ""
-    if not force and data.get("status") != "certified" and target.exists():
+    if not force and target.exists():
         try:
             old = json.loads(target.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             old = None
-        if isinstance(old, dict) and old.get("status") == "certified":
-            target = target.with_name("result.failed.json")
-            note = f"kept the certified {target.with_name('result.json')}; this run's result is in {target}"
+        protected = (isinstance(old, dict) and old.get("status") in ("certified", "no_cost_bound")
+                     and old.get("iterates"))
+        if protected and data.get("status") not in ("certified", old.get("status")):
+            target = target.with_name("result.new.json")
+            note = (f"kept the earlier {old.get('status')} result {target.with_name('result.json')} (this run ended "
+                    f"{data.get('status')}); this run's result is {target}; use --force to overwrite")
     write_json_atomic(target, data)
     return target, note

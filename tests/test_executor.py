@@ -169,3 +169,16 @@ def test_batch_on_a_dask_cluster_equals_the_local_run(tmp_path: Path) -> None:
         ra = json.loads(Path(a["result"]).read_text())
         rb = json.loads(Path(b["result"]).read_text())
         assert ra["final"] == rb["final"]  # the same certificate, coefficient for coefficient
+
+
+def test_a_failed_rerun_never_replaces_a_certified_result(tmp_path: Path) -> None:
+    from safepi_cli.task import store_document
+
+    good = json.dumps({"status": "certified", "iterates": [{"index": 0}]})
+    bad = json.dumps({"status": "failed", "iterates": []})
+    assert store_document(tmp_path, good) == (tmp_path / "result.json", "")
+    path, note = store_document(tmp_path, bad)
+    assert path == tmp_path / "result.new.json" and "kept the earlier certified result" in note
+    assert json.loads((tmp_path / "result.json").read_text())["status"] == "certified"
+    assert store_document(tmp_path, bad, force=True)[0] == tmp_path / "result.json"
+    assert json.loads((tmp_path / "result.json").read_text())["status"] == "failed"

@@ -336,7 +336,7 @@ def _line(k: int, total: int, r: dict[str, Any]) -> str:
 
 
 COLUMNS = ("problem", "n", "m", "status", "iter", "int V", "published int V", "delta", "safe set", "published set",
-           "tier", "J/J_opt", "formulate s", "solve s", "verify s", "simulate s", "wall s", "check")
+           "tier", "J/J_opt", "J_safe / J_filtered_LQR", "formulate s", "solve s", "verify s", "simulate s", "wall s", "check")
 
 
 def _cells(r: dict[str, Any]) -> list[str]:
@@ -345,6 +345,7 @@ def _cells(r: dict[str, Any]) -> list[str]:
         r["problem"], _g(r.get("n")), _g(r.get("m")), str(r.get("status")), _g(r.get("iterations")),
         _g(r.get("int_V")), _g(r.get("int_V_published")), _g(r.get("delta"), 3), _g(r.get("safe_volume"), 4),
         _g(r.get("safe_volume_published"), 4), _g(r.get("tier")), _g(r.get("J_ratio_median"), 4),
+        _g(r.get("J_safe_over_J_filtered_LQR"), 4),
         _s(t.get("formulate")), _s(t.get("solve")), _s(t.get("verify")), _s(t.get("simulate")), _s(t.get("wall")),
         r.get("check", "-"),
     ]

@@ -247,6 +247,8 @@ def sim_summary(sres: dict[str, Any], data: dict[str, Any]) -> dict[str, Any]:
             by.setdefault(str(r.get("controller")), []).append(v)
     out["J_ratio_by_controller"] = {k: _median(v) for k, v in by.items()}
     out["J_ratio_median"] = out["J_ratio_by_controller"].get(cert)
+    out["J_safe_over_J_filtered_LQR"] = _num(sres.get("J_safe_over_J_filtered_LQR"))  # issue 16
+    out["filtered_baselines"] = sres.get("baselines")  # issue 16: per filtered nominal, its worst case
     bv = sres.get("bound_violations")
     out["bound_violations"] = len(bv) if isinstance(bv, list) else None
     h = None

@@ -119,7 +119,7 @@ def row_from_document(row: dict[str, Any], data: dict[str, Any], report: Any) ->
         h = last.get("h") or {}
         mons = h.get("monomials") or []
         row["barrier_degree"] = max((sum(e) for e in mons), default=0)
-    row["tier"] = _worst_tier([c.tier for c in report.checks])
+    row["tier"] = _worst_tier([c.tier for c in report.checks if c.iterate >= 0])  # of the certificates proven
     # a run that certified nothing has nothing to verify; that is its status, not a verification failure
     row["verify_ok"] = report.ok or not its
     row["verify_failures"] = [f"iterate {c.iterate} {c.id}: {c.detail}" for c in report.checks if not c.ok][:5]

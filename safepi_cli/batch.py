@@ -47,7 +47,7 @@ from typing import Any
 from .errors import InputError
 from .executor import ExecutorSettings, Tick, check_settings, execute
 from .isolate import Outcome
-from .task import TIER_ORDER, ProblemTask, empty_row, jsonable, store_document
+from .task import TIER_ORDER, ProblemTask, empty_row, jsonable, relative_from, store_document
 
 PROFILES = ("quick", "full")
 QUICK_CAPS = {"max_iterations": 3, "alternation_rounds": 2, "barrier_rounds": 3}
@@ -236,7 +236,8 @@ def run_batch(
         if text is None:  # unreadable: its row says why, nothing to run
             rows[str(p)] = dict(empty_row(ProblemTask(p.stem, "", str(p))), status="input_error", message=name)
             continue
-        t = ProblemTask(key=name, text=text, source=str(p), overrides=profile_overrides(raw_opts, profile))
+        t = ProblemTask(key=name, text=text, source=str(p), overrides=profile_overrides(raw_opts, profile),
+                        file_from_result=relative_from(p, out / name))
         tasks.append(t)
         rows[str(p)] = dict(empty_row(t), status="pending", message="not finished")
     for r in rows.values():
@@ -286,8 +287,7 @@ def _read_all(files: list[Path]) -> list[tuple[str | None, str, dict[str, Any]]]
     return out
 
 
-def outcome_row(task: ProblemTask, outcome: Outcome, directory: Path, force: bool = False,
-                extra: dict[str, Any] | None = None) -> dict[str, Any]:
+def outcome_row(task: ProblemTask, outcome: Outcome, directory: Path, force: bool = False) -> dict[str, Any]:
     """The summary row of a finished task; writes its result document into ``directory`` (client side)."""
     if not outcome.ok:
         row = empty_row(task)
@@ -303,7 +303,9 @@ def outcome_row(task: ProblemTask, outcome: Outcome, directory: Path, force: boo
     row["times"]["total_over_solver"] = (row["times"]["wall"] / solver) if solver else None
     doc = outcome.value.get("document")
     if doc is not None:
-        path, note = store_document(directory, doc, force=force, extra=extra)
+        ts = time.perf_counter()
+        path, note = store_document(directory, doc, row.get("status"), force=force)
+        row["times"]["store"] = round(time.perf_counter() - ts, 4)
         row["result"] = str(path)
         if note:
             row.setdefault("notes", []).append(note)

@@ -333,7 +333,8 @@ def run_sweep(
         src = d / "problem.yaml"
         if not src.exists() or src.read_text(encoding="utf-8") != v.text:
             src.write_text(v.text, encoding="utf-8")
-        t = ProblemTask(key=v.key, text=v.text, source=str(src))
+        sweep = {"base": str(base), "variant": v.key, "parameters": jsonable(v.params)}
+        t = ProblemTask(key=v.key, text=v.text, source=str(src), extra={"sweep": sweep}, file_from_result=src.name)
         row = empty_row(t)
         row.update(variant=v.key, parameters=v.params)
         found = None if force else _up_to_date(v, d)
@@ -354,8 +355,7 @@ def run_sweep(
             say(Tick(_line(r, k + 1, len(rows), "up to date, skipped"), 0, len(tasks), 0))
     params = {v.key: v.params for v in variants}
     for task, outcome in execute(tasks, settings):
-        extra = {"sweep": {"base": str(base), "variant": task.key, "parameters": jsonable(params[task.key])}}
-        row = outcome_row(task, outcome, out / task.key, force=force, extra=extra)
+        row = outcome_row(task, outcome, out / task.key, force=force)
         row.update(variant=task.key, parameters=params[task.key])
         rows[task.key] = row
         done += 1

@@ -37,7 +37,9 @@ class ProblemTask:
     """What a worker receives: the problem as text, never a path on the client's disk.
 
     ``source`` is the path the client reads or writes the text at (messages and the result's ``problem.file``);
-    ``key`` the task's output directory name; ``overrides`` options overrides (the batch profile).
+    ``key`` the task's output directory name; ``overrides`` options overrides (the batch profile); ``extra``
+    top-level fields for the result document (the sweep parameters); ``file_from_result`` the source's path
+    relative to where the client will write the result (the worker solves in a temporary directory).
     """
 
     key: str
@@ -45,6 +47,8 @@ class ProblemTask:
     source: str
     overrides: dict[str, Any] = field(default_factory=dict)
     simulate: bool = True
+    extra: dict[str, Any] = field(default_factory=dict)  # top-level fields added to the result document
+    file_from_result: str | None = None  # the source's path from the client's result directory
 
 
 def load_problem_text(text: str, source: str, workdir: str | Path, overrides: dict[str, Any] | None = None) -> Problem:
@@ -163,6 +167,9 @@ def run_task(arg: tuple[ProblemTask, str]) -> dict[str, Any]:
             times["simulate"] = time.perf_counter() - ts
         row_from_document(row, data, rep)
         times["other"] = max(outcome.wall - times["formulate"] - times["solve"] - outcome.verify_seconds, 0.0)
+        data.update(task.extra)
+        if isinstance(data.get("problem"), dict) and "file_from_result" in data["problem"]:
+            data["problem"]["file_from_result"] = task.file_from_result
     except InputError as exc:
         row["status"], row["message"] = "input_error", str(exc)
     except SafepiError as exc:
@@ -170,9 +177,10 @@ def run_task(arg: tuple[ProblemTask, str]) -> dict[str, Any]:
     except Exception as exc:  # noqa: BLE001 - one problem's bug must not stop the batch
         row["status"], row["message"] = "crashed", f"{type(exc).__name__}: {exc}"
         row["traceback"] = traceback.format_exc(limit=6)
+    out = encode_output(row, data)  # producing the document is part of the task (as in `safepi solve`)
     times["wall"] = time.perf_counter() - t0
-    row["times"] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in times.items()}
-    return encode_output(row, data)
+    out["row"]["times"] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in times.items()}
+    return out
 
 
 def encode_output(row: dict[str, Any], data: dict[str, Any] | None) -> dict[str, Any]:
@@ -184,7 +192,7 @@ def encode_output(row: dict[str, Any], data: dict[str, Any] | None) -> dict[str,
     text = None
     if data is not None:
         try:
-            text = json.dumps(jsonable(data), allow_nan=False)  # compact: the client writes it indented
+            text = json.dumps(jsonable(data), indent=1, allow_nan=False) + "\n"  # the format of write_json_atomic
         except (ValueError, TypeError, RecursionError) as exc:
             row["status"], row["message"] = "crashed", f"the result document cannot be encoded: {exc}"
         if text is not None and len(text) > MAX_DOCUMENT:
@@ -270,29 +278,17 @@ def sim_summary(sres: dict[str, Any], data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def store_document(directory: str | Path, text: str, force: bool = False,
-                   extra: dict[str, Any] | None = None) -> tuple[Path, str]:
-    """Write a task's result document (client side) as ``directory/result.json``; (path written, note).
+def store_document(directory: str | Path, text: str, status: str | None, force: bool = False) -> tuple[Path, str]:
+    """Write a task's result document (client side, verbatim) as ``directory/result.json``; (path, note).
 
     As in `safepi solve`: a run never replaces a result holding certified iterates (status ``certified`` or
     ``no_cost_bound``) unless it ends certified or with the same status, or ``force``; otherwise it is written
-    beside it as ``result.new.json``. ``extra``: top-level fields added (e.g. the sweep parameters). The
-    recorded path of the problem YAML relative to the result (``problem.file_from_result``, when the document
-    has one) is recomputed for where the client writes it, since the worker solved in a temporary directory.
+    beside it as ``result.new.json``. ``status``: the new document's status.
     """
     import os
+    import tempfile
 
-    from .result import write_json_atomic
-
-    data = json.loads(text)
-    if extra:
-        data.update(extra)
     target = Path(directory) / "result.json"
-    prob = data.get("problem")
-    if isinstance(prob, dict) and "file_from_result" in prob:
-        src = Path(str(prob.get("file") or ""))
-        prob["file_from_result"] = (os.path.relpath(src.resolve(), target.parent.resolve())
-                                    if prob.get("file") and src.is_file() else None)
     note = ""
     if not force and target.exists():
         try:
@@ -301,9 +297,26 @@ def store_document(directory: str | Path, text: str, force: bool = False,
             old = None
         protected = (isinstance(old, dict) and old.get("status") in ("certified", "no_cost_bound")
                      and old.get("iterates"))
-        if protected and data.get("status") not in ("certified", old.get("status")):
+        if protected and status not in ("certified", old.get("status")):
             target = target.with_name("result.new.json")
             note = (f"kept the earlier {old.get('status')} result {target.with_name('result.json')} (this run ended "
-                    f"{data.get('status')}); this run's result is {target}; use --force to overwrite")
-    write_json_atomic(target, data)
+                    f"{status}); this run's result is {target}; use --force to overwrite")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
     return target, note
+
+
+def relative_from(source: str | Path, directory: str | Path) -> str | None:
+    """``source`` as a path from ``directory`` (both on the client), or None when it is not a file."""
+    import os
+
+    src = Path(source)
+    return os.path.relpath(src.resolve(), Path(directory).resolve()) if src.is_file() else None

@@ -176,9 +176,9 @@ def test_a_failed_rerun_never_replaces_a_certified_result(tmp_path: Path) -> Non
 
     good = json.dumps({"status": "certified", "iterates": [{"index": 0}]})
     bad = json.dumps({"status": "failed", "iterates": []})
-    assert store_document(tmp_path, good) == (tmp_path / "result.json", "")
-    path, note = store_document(tmp_path, bad)
+    assert store_document(tmp_path, good, "certified") == (tmp_path / "result.json", "")
+    path, note = store_document(tmp_path, bad, "failed")
     assert path == tmp_path / "result.new.json" and "kept the earlier certified result" in note
     assert json.loads((tmp_path / "result.json").read_text())["status"] == "certified"
-    assert store_document(tmp_path, bad, force=True)[0] == tmp_path / "result.json"
+    assert store_document(tmp_path, bad, "failed", force=True)[0] == tmp_path / "result.json"
     assert json.loads((tmp_path / "result.json").read_text())["status"] == "failed"

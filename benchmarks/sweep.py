@@ -60,7 +60,7 @@ def main() -> int:
         rows.append((label, workers, n, wall, task, iso, store, bad))
         print(f"{label}: {n} variants in {wall:.1f} s ({len(bad)} not certified)", flush=True)
     base = rows[0][3]
-    noop = dask_noop_overhead()
+    start, noop = dask_noop_overhead()
     print(f"\n16-variant sweep of {a.problem} ({' x '.join(AXES)}); {os.cpu_count()} cores, load average "
           f"{load0[0]:.2f} before, {os.getloadavg()[0]:.2f} after")
     head = (f"{'set-up':<12} {'wall s':>8} {'sum task s':>10} {'mean task s':>11} {'speed-up':>8} "
@@ -72,25 +72,28 @@ def main() -> int:
         mean = task / n
         print(f"{label:<12} {wall:8.1f} {task:10.1f} {mean:11.2f} {base / wall:8.2f} {over:15.3f} "
               f"{100 * over / mean:9.1f}% {iso:11.3f} {store:8.3f}")
-    print(f"dask per task (no-op tasks, 2 workers): {1000 * noop:.2f} ms")
+    print(f"dask alone: {1000 * noop:.2f} ms per no-op task (2 workers); starting a 2-worker LocalCluster: "
+          f"{start:.1f} s once per run (included in the Dask rows' wall)")
     print("\noverhead/task = (workers x wall - sum of task times) / tasks: start-up, scheduling, isolation, I/O, "
           "idle tail; isolation = fork + IPC + temporary directory per task, measured on the worker; store = "
           "the client writing result.json.")
     return 0
 
 
-def dask_noop_overhead(n: int = 400) -> float:
-    """Seconds per task of Dask alone: ``n`` no-op tasks on a 2-worker LocalCluster (after start-up)."""
+def dask_noop_overhead(n: int = 400) -> tuple[float, float]:
+    """(seconds to start a 2-worker LocalCluster, seconds per task of Dask alone over ``n`` no-op tasks)."""
     import logging
 
     from distributed import Client, LocalCluster, wait
 
+    t0 = time.perf_counter()
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, memory_limit=0,
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         client.gather(client.map(abs, range(-8, 0)))  # warm
+        start = time.perf_counter() - t0
         t0 = time.perf_counter()
         wait(client.map(abs, range(-n, 0)))
-        return (time.perf_counter() - t0) / n
+        return start, (time.perf_counter() - t0) / n
 
 
 if __name__ == "__main__":

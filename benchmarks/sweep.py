@@ -58,7 +58,8 @@ def main() -> int:
         store = sum(float((r.get("times") or {}).get("store") or 0) for r in res.rows) / n
         bad = [r["variant"] for r in res.rows if r.get("status") != "certified"]
         rows.append((label, workers, n, wall, task, iso, store, bad))
-        print(f"{label}: {n} variants in {wall:.1f} s ({len(bad)} not certified)", flush=True)
+        print(f"{label}: {n} variants in {wall:.1f} s ({len(bad)} not certified), load average now "
+              f"{os.getloadavg()[0]:.2f}", flush=True)
     base = rows[0][3]
     start, noop = dask_noop_overhead()
     print(f"\n16-variant sweep of {a.problem} ({' x '.join(AXES)}); {os.cpu_count()} cores, load average "

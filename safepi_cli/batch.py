@@ -47,8 +47,9 @@ from typing import Any
 from .errors import InputError
 from .executor import ExecutorSettings, Tick, check_settings, execute
 from .isolate import Outcome
-from .task import TIER_ORDER, ProblemTask, empty_row, jsonable, relative_from, store_document
+from .task import TIER_ORDER, ProblemTask, empty_row, jsonable, relative_from, sim_summary, store_document
 
+_sim_summary = sim_summary  # the old name (tests/test_baselines.py on main imports it from here)
 PROFILES = ("quick", "full")
 QUICK_CAPS = {"max_iterations": 3, "alternation_rounds": 2, "barrier_rounds": 3}
 FAILED_STATUSES = ("crashed", "timeout", "error", "input_error")

@@ -235,7 +235,7 @@ def plot(
 WORKERS_HELP = "worker processes of a local Dask cluster (1: no cluster, tasks run one after another)"
 SCHEDULER_HELP = "address of a running Dask scheduler, e.g. tcp://HOST:8786 (then --workers is ignored)"
 TIMEOUT_HELP = "wall-clock seconds per problem before its process is killed (0: no limit)"
-MEMORY_HELP = "address-space limit per problem, e.g. 8GiB (0: none; default: RAM / workers)"
+MEMORY_HELP = "address-space limit per problem, e.g. 8GiB (0: none; default: 3/4 of RAM / workers)"
 
 
 def _executor_settings(workers: int, scheduler: str | None, timeout: float, memory: str | None) -> Any:
@@ -306,7 +306,7 @@ def batch(
 def sweep(
     problem: Path = typer.Argument(..., help="the problem YAML file to vary"),
     set_: list[str] = typer.Option(None, "--set", help="PATH=V1,V2,...: a field by its dotted path and its values (YAML)"),
-    grid: Path = typer.Option(None, "--grid", help="a grid file {mode: product|zip, axes: {PATH: [values]}}"),
+    grid: Path = typer.Option(None, "--grid", help="a grid file {mode: product|zip, axes: {PATH: list of values}}"),
     zip_: bool = typer.Option(False, "--zip", help="pair the axes (all of one length) instead of their product"),
     out: Path = typer.Option(Path("results/sweep"), "--out", help="output directory (one subdirectory per variant)"),
     workers: int = typer.Option(os.cpu_count() or 1, "--workers", "-j", "--jobs", help=WORKERS_HELP),

@@ -63,12 +63,13 @@ class Tick:
 
 
 def default_memory(workers: int) -> int:
-    """The default memory limit per task: the machine's RAM shared by the local workers (at least 1 GiB)."""
+    """The default memory limit per task: 3/4 of the machine's RAM shared by the local workers (at least 1 GiB),
+    so a task that asks for too much fails at once instead of driving the machine into swap."""
     try:
         total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError):
         return 0
-    return max(int(total // max(workers, 1)), 2**30)
+    return max(int(0.75 * total // max(workers, 1)), 2**30)
 
 
 def parse_memory(text: str | None) -> int | None:

@@ -147,9 +147,10 @@ def test_printed_ratio_is_the_ratio_of_the_stored_costs(obstacle: tuple[dict[str
     assert f"J_filtered_LQR = {float(np.median(ratios)):.4g} (median)" in " ".join(text.split())
     assert sim["J_safe_over_J_filtered_LQR"] == pytest.approx(float(np.median(ratios)), rel=1e-12)
     # the batch summary picks up the same number, as the column "J_safe / J_filtered_LQR"
-    from safepi_cli.batch import COLUMNS, _cells, _sim_summary
+    from safepi_cli.batch import COLUMNS, _cells
+    from safepi_cli.task import sim_summary
 
-    row = {"problem": "p", **_sim_summary(sim, data)}
+    row = {"problem": "p", **sim_summary(sim, data)}
     assert row["J_safe_over_J_filtered_LQR"] == sim["J_safe_over_J_filtered_LQR"]
     assert _cells(row)[COLUMNS.index("J_safe / J_filtered_LQR")] == f"{sim['J_safe_over_J_filtered_LQR']:.4g}"
     assert sim["baselines"]["lqr_cbf"]["J_safe_over_J_median"] == pytest.approx(float(np.median(ratios)))

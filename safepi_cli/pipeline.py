@@ -112,6 +112,18 @@ class _Keeper:
         return data
 
 
+def _check_writable(directory: Path) -> None:
+    """Fail before solving, not after the first certified iterate, when the result cannot be written."""
+    import tempfile
+
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as exc:
+        raise OutputError(f"{directory}: cannot write the result there: {exc.strerror or exc}") from None
+
+
 def _protected(path: Path) -> dict[str, Any] | None:
     """The result at ``path`` when it holds certified iterates (a run must not replace it with less)."""
     from .result import read_result
@@ -137,6 +149,7 @@ def solve(problem: Problem, out_dir: str | Path, progress: Progress | None = Non
     ensure_source(problem)
     check_problem(problem)
     final_path = Path(out_dir) / problem.name / "result.json"
+    _check_writable(final_path.parent)
     old = None if force else _protected(final_path)
     path = final_path.with_name("result.new.json") if old is not None else final_path
     scaling = Scaling.for_problem(problem)

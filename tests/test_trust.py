@@ -299,6 +299,7 @@ def test_unwritable_out_is_an_io_error(tmp_path: Path) -> None:
     blocker.write_text("not a directory")
     code, out = _cli("solve", str(yml), "--out", str(blocker / "sub"), "--no-plots")
     assert code == 2 and "cannot write the result" in out and "a bug in safepi" not in out
+    assert "iter  0" not in out  # refused before anything was solved
 
 
 # ---------------------------------------------------------------- re-runs and Ctrl-C

@@ -11,7 +11,7 @@ from .errors import InfeasibleError
 from .formulation import StepContext, _clean, _even_floor, _mons, _Step, describe, robust, suggestion
 from .poly import Poly, linear_part
 from .safe_set import quadratic_part, safe_set_size
-from .sos import AffinePoly, LinForm
+from .sos import AffinePoly, GramRecord, LinForm
 
 Z_SEEDS = (0.1, 1.0, 10.0)  # constant Z of the barrier seeds (DESIGN.md section 2: Z may be any polynomial)
 H_COEF_BOUND = 1e3  # |coefficients| of a barrier of degree > 2 (scaled states, h(0) = 1)
@@ -27,8 +27,12 @@ class BarrierStep(StepContext):
 
     # ------------------------------------------------------------ barrier: Z step (fix h)
     @robust
-    def z_step(self, h: Poly, F: list[Poly], g_free: bool = False, up: list[Poly] | None = None) -> _Step:
-        """Fix h; find Z (and, for improvement step 2.1, u_safe minimizing int ||u_safe||_R^2) s.t. C4."""
+    def z_step(self, h: Poly, F: list[Poly], g_free: bool = False, u: list[Poly] | None = None) -> _Step:
+        """Fix h; find Z (and, for improvement step 2.1, u_safe minimizing int ||u_safe||_R^2) s.t. C4.
+
+        With input bounds and a policy ``u`` (u^p when ``g_free``: the policy is u^p + u_safe), C7 too, with
+        its multipliers s as variables (h is fixed here).
+        """
         P, B = self.P, self.B
         prog = self.B.program()
         zdeg = B.z_degree(h.degree(), F if not g_free else self._F_with_safe_degree(F))
@@ -54,11 +58,15 @@ class BarrierStep(StepContext):
             L = np.linalg.cholesky(W + 1e-14 * np.trace(W) * np.eye(W.shape[0]))
             prog.minimize(squares=[L.T @ LinForm.stack([prog.coef(u) for u in us_aff])])
         prog.add_sos(expr, "C4", B.margin(expr))
+        c7 = []
+        if u is not None and P.input_bounds:
+            pol = [AffinePoly.from_poly(a) + b for a, b in zip(u, us_aff)] if g_free else list(u)
+            c7 = B.input_bounds(prog, pol, h, h.degree())
         res = B.solve(prog)
         if not res.ok:
             return _Step(False, res.status, result=res)
         Zp = _clean(res.value(Z))
-        values: dict[str, Any] = {"Z": Zp}
+        values: dict[str, Any] = {"Z": Zp, "c7": c7, "s7": B.bound_multipliers(res, c7)}
         if g_free:
             values["u_safe"] = [_clean(res.value(u)) for u in us_aff]
             values["intervention"] = float(res.objective or 0.0)
@@ -73,8 +81,12 @@ class BarrierStep(StepContext):
     # ------------------------------------------------------------ barrier: h step (fix Z, u)
     @robust
     def h_step(self, F: list[Poly], Z: Poly, h_prev: Poly | None, u_desc: str, contain: bool = True,
-               bounded: bool | None = None) -> _Step:
+               bounded: bool | None = None, u: list[Poly] | None = None,
+               s7: dict[str, GramRecord] | None = None) -> _Step:
         """Fix u and Z; find h with h(0) = 1 enlarging {h >= 0} subject to C4, C5 (and C6 when ``contain``).
+
+        With input bounds and the policy ``u``, C7 too, its multipliers fixed (``s7`` from the previous step,
+        as Z is: bilinear otherwise; a constant half of the bound when there is none).
 
         A quadratic h is concave (a bounded ellipsoid, log-det objective) unless ``bounded`` is False: then,
         as for higher degrees, the mean of h over the domain is maximized (a saddle's invariant set is unbounded).
@@ -92,6 +104,7 @@ class BarrierStep(StepContext):
         prog.add_sos(expr, "C4", B.margin(expr))
         c5 = B.avoidance(prog, h, dh)
         c6 = B.containment(prog, h, dh) if contain else None
+        c7 = B.input_bounds(prog, u, h, dh, fixed=s7 or {}) if u is not None and self.P.input_bounds else []
         if dh == 2 and bounded:
             # majorize-minimize log det of P = -Hess/2: minimize tr(P_prev^{-1} P) with P >= small I
             idx = {tuple(e): k for k, e in enumerate(h.exps.tolist())}
@@ -129,12 +142,16 @@ class BarrierStep(StepContext):
             return _Step(False, res.status, result=res)
         hp = _clean(res.value(h))
         recs = [B.record("C4", "C4", f"{{h >= 0}} is forward invariant under {u_desc}", res, "C4", {}, {"Z": Z})]
-        recs += B.barrier_records(res, c5, c6, Z, u_desc)
-        return _Step(True, res.status, recs, {"h": hp}, res)
+        recs += B.barrier_records(res, c5, c6, Z, u_desc) + B.bound_records(res, c7, u_desc)
+        return _Step(True, res.status, recs, {"h": hp, "s7": B.bound_multipliers(res, c7)}, res)
 
     def c4_record(self, step: _Step, u_desc: str) -> CertRecord:
         return self.B.record("C4", "C4", f"{{h >= 0}} is forward invariant under {u_desc}", step.result, "C4", {},
                              {"Z": step.values["Z"]})
+
+    def z_records(self, step: _Step, u_desc: str) -> list[CertRecord]:
+        """The certificates of a Z step: C4, and C7 when the inputs are bounded."""
+        return [self.c4_record(step, u_desc)] + self.B.bound_records(step.result, step.values.get("c7", []), u_desc)
 
     @robust
     def fixed_barrier_records(self, h: Poly) -> _Step:
@@ -198,46 +215,50 @@ class BarrierStep(StepContext):
             level *= 0.35
         return cands
 
-    def barrier(self, F: list[Poly], u_desc: str) -> tuple[list[tuple[Poly, Poly, list[CertRecord]]], list[str]]:
+    def barrier(self, F: list[Poly], u_desc: str,
+                u: list[Poly] | None = None) -> tuple[list[tuple[Poly, Poly, list[CertRecord]]], list[str]]:
         """Barrier search B(u) for a fixed policy.
 
         Starts from a sublevel set of the linearization's Lyapunov function (Z from a Z step), or,
         when none is certified, from Prajna's convex form (Z = 0: dh/dt >= 0 everywhere), then
         enlarges the set by alternating h steps and Z steps.  Returns the certified
         ``(h, Z, certificates)`` of every round, smallest set first, and notes: the caller takes the
-        largest set on which the evaluation holds with delta = 0.
+        largest set on which the evaluation holds with delta = 0.  ``u``: the policy (F = f + g u), whose
+        input bounds (C7) every set must respect.
         """
         notes: list[str] = []
         out: list[tuple[Poly, Poly, list[CertRecord]]] = []
         h: Poly | None = None
         Z: Poly | None = None
         z_start: _Step | None = None
+        s7 = None
         for cand in self.initial_barrier_guess(F):
-            z_start = self.z_step(cand, F)
+            z_start = self.z_step(cand, F, u=u)
             if z_start.ok:
-                h, Z = cand, z_start.values["Z"]
+                h, Z, s7 = cand, z_start.values["Z"], z_start.values["s7"]
                 break
         if h is not None and z_start is not None:
             fb = self.fixed_barrier_records(h)
             if fb.ok:
-                out.append((h, Z, [self.c4_record(z_start, u_desc)] + fb.records))
+                out.append((h, Z, self.z_records(z_start, u_desc) + fb.records))
             elif self.P.initial_set is not None:
-                h, Z = self.grow_to_contain(F, h, Z, u_desc)
-            hs = self.h_step(F, Z, h, u_desc)
+                h, Z, s7 = self.grow_to_contain(F, h, Z, u_desc, u, s7)
+            hs = self.h_step(F, Z, h, u_desc, u=u, s7=s7)
             if hs.ok:
+                s7 = hs.values["s7"]
                 h = hs.values["h"]
                 out.append((h, Z, hs.records))
         if not out:
             # C4 with a constant Z = z > 0 is strictly feasible at every equilibrium (Z h(x*) > 0) and, for fixed
             # Z, convex in h: seed the alternation with the largest certified set over a small sweep of z
-            seeds = self.constant_z_seeds(F, u_desc)
+            seeds = self.constant_z_seeds(F, u_desc, u)
             if seeds:
                 h, Z, recs, z = seeds[-1]
                 out.extend((hh, ZZ, rr) for hh, ZZ, rr, _ in seeds)
                 notes.append(f"initial barrier from a constant-Z seed (Z = {z:g}: dh/dt >= -{z:g} h)")
         if not out:
             Z = Poly.zero(self.names)
-            hs = self.h_step(F, Z, None, u_desc)
+            hs = self.h_step(F, Z, None, u_desc, u=u)
             if not hs.ok:
                 raise InfeasibleError(
                     f"no barrier certificate for {u_desc} at degree {self.deg.barrier}: neither a Lyapunov sublevel "
@@ -252,10 +273,10 @@ class BarrierStep(StepContext):
         # enlarge: alternate Z step (fix h) and h step (fix Z)
         area = safe_set_size(h, self.P) or 0.0
         for _ in range(self.o.barrier_rounds):
-            zs = self.z_step(h, F)
+            zs = self.z_step(h, F, u=u)
             if not zs.ok:
                 break
-            hs = self.h_step(F, zs.values["Z"], h, u_desc)
+            hs = self.h_step(F, zs.values["Z"], h, u_desc, u=u, s7=zs.values["s7"])
             if not hs.ok:
                 break
             area_new = safe_set_size(hs.values["h"], self.P) or 0.0
@@ -265,20 +286,22 @@ class BarrierStep(StepContext):
             out.append((h, Z, hs.records))
         return out, notes
 
-    def local_sets(self, F: list[Poly], u_desc: str) -> list[tuple[Poly, Poly, list[CertRecord]]]:
+    def local_sets(self, F: list[Poly], u_desc: str, u: list[Poly] | None = None
+                   ) -> list[tuple[Poly, Poly, list[CertRecord]]]:
         """Compact invariant sublevel sets of the linearization's Lyapunov function (no unsafe set: they only
         localize C2), smallest first: every level whose C4 (and C6) certifies."""
         out = []
         for cand in self.initial_barrier_guess(F):
-            zs = self.z_step(cand, F)
+            zs = self.z_step(cand, F, u=u)
             if not zs.ok:
                 continue
             fb = self.fixed_barrier_records(cand)
             if fb.ok:
-                out.append((cand, zs.values["Z"], [self.c4_record(zs, u_desc)] + fb.records))
+                out.append((cand, zs.values["Z"], self.z_records(zs, u_desc) + fb.records))
         return out[::-1]
 
-    def constant_z_seeds(self, F: list[Poly], u_desc: str) -> list[tuple[Poly, Poly, list[CertRecord], float]]:
+    def constant_z_seeds(self, F: list[Poly], u_desc: str, u: list[Poly] | None = None
+                         ) -> list[tuple[Poly, Poly, list[CertRecord], float]]:
         """h steps with a constant Z = z for z in :data:`Z_SEEDS`: bounded sets first, then any set (degree 2).
 
         Returns the certified ``(h, Z, certificates, z)``, smallest set first.
@@ -287,7 +310,7 @@ class BarrierStep(StepContext):
         for k, z in enumerate(Z_SEEDS):
             Z = Poly.constant(self.names, z)
             for bounded in (True, False) if self.deg.barrier == 2 else (True,):
-                hs = self.h_step(F, Z, None, u_desc, bounded=bounded)
+                hs = self.h_step(F, Z, None, u_desc, bounded=bounded, u=u)
                 if hs.ok:
                     h = hs.values["h"]
                     size = safe_set_size(h, self.P)
@@ -296,18 +319,19 @@ class BarrierStep(StepContext):
         found.sort(key=lambda t: (t[0], t[1]))
         return [c for _, _, c in found]
 
-    def grow_to_contain(self, F: list[Poly], h: Poly, Z: Poly, u_desc: str) -> tuple[Poly, Poly]:
-        """Enlarge an invariant set that avoids the unsafe sets (C4, C5 only) until it can hold X0."""
+    def grow_to_contain(self, F: list[Poly], h: Poly, Z: Poly, u_desc: str, u: list[Poly] | None = None,
+                        s7: dict[str, GramRecord] | None = None) -> tuple[Poly, Poly, dict[str, GramRecord] | None]:
+        """Enlarge an invariant set that avoids the unsafe sets (C4, C5, C7 only) until it can hold X0."""
         for _ in range(self.o.barrier_rounds):
-            hs = self.h_step(F, Z, h, u_desc, contain=False)
+            hs = self.h_step(F, Z, h, u_desc, contain=False, u=u, s7=s7)
             if not hs.ok:
                 break
-            h = hs.values["h"]
+            h, s7 = hs.values["h"], hs.values["s7"]
             if self.fixed_barrier_records(h).ok:
                 break
-            zs = self.z_step(h, F)
+            zs = self.z_step(h, F, u=u)
             if not zs.ok:
                 break
-            Z = zs.values["Z"]
-        return h, Z
+            Z, s7 = zs.values["Z"], zs.values["s7"]
+        return h, Z, s7
 

@@ -1,4 +1,4 @@
-"""The certificates C1..C6 of DESIGN.md section 2 and their records.
+"""The certificates C1..C7 of DESIGN.md section 2 and their records.
 
 Each certificate kind is one small class whose docstring states the identity it proves
 and whose :meth:`polynomial` rebuilds, from the problem and the stored iterate, the
@@ -37,6 +37,8 @@ class Context:
     eps_h: Any = 0
     unsafe: list[list[Poly]] = field(default_factory=list)
     initial: list[Poly] = field(default_factory=list)
+    policy: list[Poly] | None = None
+    bounds: dict[int, tuple[Any, Any]] = field(default_factory=dict)  # input index -> (lo, hi), C7
 
 
 @dataclass
@@ -197,8 +199,36 @@ class C6Containment(Certificate):
         return p
 
 
+class C7InputBound(Certificate):
+    """C7 input bound of input j, one side: ``hi_j - u_j - s h = m' Q m`` (side ``hi``) or
+    ``u_j - lo_j - s h = m' Q m`` (side ``lo``), s SOS.
+
+    On ``S = {h >= 0}`` the term ``s h`` is >= 0, so ``u_j(x) <= hi_j`` (resp. ``u_j(x) >= lo_j``) for every
+    x in S.  With C4 every trajectory from S stays in S: the applied input never leaves its bounds and never
+    saturates.  The bound is the problem's (``ctx.bounds``), never a number stored with the certificate.
+    """
+
+    kind, title = "C7", "input bound"
+    SIDES = ("lo", "hi")
+
+    @classmethod
+    def polynomial(cls, ctx: Context, rec: CertRecord, exact: bool = True) -> Poly:
+        j, side = int(rec.data["input"]), rec.data["side"]
+        lo, hi = ctx.bounds[j]
+        u = ctx.policy[j]
+        p = (u * -1 + hi) if side == "hi" else (u - lo)
+        if "s" in rec.multipliers:
+            p = p - _mult(rec, "s", exact, ctx.names) * ctx.h
+        return p
+
+    @staticmethod
+    def name(j: int, side: str) -> str:
+        return f"C7_{j}_{side}"
+
+
 KINDS: dict[str, type[Certificate]] = {
-    c.kind: c for c in (C1Value, C2Performance, C3Improvement, C4Invariance, C5Avoidance, C6Containment)
+    c.kind: c for c in (C1Value, C2Performance, C3Improvement, C4Invariance, C5Avoidance, C6Containment,
+                        C7InputBound)
 }
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from .certificate import CertRecord, generators
 from .facial import STAGES
 from .poly import Poly, lie_derivative, moment_vector, monomials_of_degree, quadratic_form
-from .sos import AffinePoly, SOSProgram, SOSResult
+from .sos import AffinePoly, GramRecord, SOSProgram, SOSResult, gram_poly
 from .spec import Problem
 
 
@@ -197,6 +197,56 @@ class _Builder:
         prog.add_sos(expr, "C6", self.margin(expr))
         return "C6", mults
 
+    def input_bounds(self, prog: SOSProgram, u: list[Poly | AffinePoly], h: Poly | AffinePoly, h_deg: int,
+                     fixed: dict[str, GramRecord] | None = None) -> list[tuple[str, int, str, GramRecord | None]]:
+        """Add C7 for every bounded input and side: ``hi_j - u_j - s h``, ``u_j - lo_j - s h`` SOS, s SOS.
+
+        ``fixed``: the multipliers s (by constraint name) are fixed, as in the h step (h is a variable there);
+        otherwise they are variables (h fixed).  Returns (constraint name, input, side, fixed Gram or None).
+        """
+        from .certificate import C7InputBound
+
+        out = []
+        for j, lo, hi in self.P.bounded_inputs():
+            uj = _lift(u[j])
+            udeg = int(uj.exps.sum(axis=1).max(initial=0))
+            top = max(udeg, h_deg)
+            top += top % 2
+            for side in C7InputBound.SIDES:
+                cname = C7InputBound.name(j, side)
+                expr = (-uj + hi) if side == "hi" else (uj - lo)
+                g = None
+                if fixed is not None:
+                    g = fixed.get(cname) or constant_gram(cname, self.n, 0.5 * (hi if side == "hi" else -lo))
+                    expr = expr - _lift(h) * gram_poly(g.basis, g.gram, self.names)
+                else:
+                    sk = self.sos_mult(prog, self.mdeg(top, h_deg), f"{cname}_s")
+                    expr = expr - sk * h
+                prog.add_sos(expr, cname, self.margin(expr))
+                out.append((cname, j, side, g))
+        return out
+
+    def bound_records(self, res: SOSResult, c7: list[tuple[str, int, str, GramRecord | None]],
+                      u_desc: str) -> list[CertRecord]:
+        recs = []
+        for cname, j, side, g in c7:
+            lo, hi = self.P.input_bounds[self.P.inputs[j]]
+            u = self.P.inputs[j]
+            claim = (f"{u}(x) <= {hi:g} on {{h >= 0}} under {u_desc}" if side == "hi"
+                     else f"{u}(x) >= {lo:g} on {{h >= 0}} under {u_desc}")
+            data = {"input": j, "side": side}
+            if g is None:
+                recs.append(self.record("C7", cname, claim, res, cname, {"s": f"{cname}_s"}, data))
+            else:
+                recs.append(CertRecord("C7", cname, claim, res.grams[cname], {"s": g}, {"names": list(self.names), **data},
+                                       _solver_info(res)))
+        return recs
+
+    @staticmethod
+    def bound_multipliers(res: SOSResult, c7: list[tuple[str, int, str, GramRecord | None]]) -> dict[str, GramRecord]:
+        """The multipliers s of C7 at the solution (to fix them in the next h step)."""
+        return {cname: (g if g is not None else res.grams[f"{cname}_s"]) for cname, _, _, g in c7}
+
     def barrier_records(self, res: SOSResult, c5: list, c6: Any, Z: Poly, u_desc: str) -> list[CertRecord]:
         recs = []
         for cname, mults, j in c5:
@@ -206,6 +256,11 @@ class _Builder:
             cname, mults = c6
             recs.append(self.record("C6", cname, "the initial set lies in {h >= 0}", res, cname, mults, {}))
         return recs
+
+
+def constant_gram(name: str, n: int, c: float) -> GramRecord:
+    """The Gram record of the constant SOS multiplier c > 0 (the seed of C7's multipliers)."""
+    return GramRecord(name, np.zeros((1, n), dtype=np.int64), np.array([[c]]), min_eig=c, projected_min_eig=c)
 
 
 def _lift(p: Poly | AffinePoly) -> AffinePoly:
@@ -367,7 +422,7 @@ class StepContext:
         self.deg = problem.degrees
         self.names = problem.states
         self.n = problem.n
-        self.trivial = not problem.unsafe
+        self.trivial = not problem.unsafe and not problem.input_bounds  # bounds alone make S bounded (C7)
         self.moments_cache: dict[bytes, np.ndarray] = {}
 
     # ------------------------------------------------------------ utilities

@@ -60,6 +60,11 @@ class ProblemData:
     initial: list[Poly]
     unsafe_text: list[str] = field(default_factory=list)
     domain: np.ndarray | None = None
+    input_bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    def bounded_inputs(self) -> list[tuple[int, float, float]]:
+        """``(j, lo_j, hi_j)`` of every bounded input, in input order (certificate C7)."""
+        return [(j, *self.input_bounds[u]) for j, u in enumerate(self.inputs) if u in self.input_bounds]
 
     @property
     def n(self) -> int:
@@ -85,11 +90,32 @@ def problem_data(d: dict[str, Any]) -> ProblemData:
         init = d.get("initial_set")
         initial = [poly_from_json(p, names, "problem.initial_set") for p in init["polys"]] if init else []
         domain = np.array(d["domain"], dtype=float).reshape(len(names), 2) if d.get("domain") is not None else None
+        bounds = _bounds_from_json(d.get("input_bounds") or {}, inputs)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise InputError(f"problem section is malformed: {exc}") from None
     if len(f) != len(names) or any(len(row) != len(inputs) for row in g) or len(g) != len(names):
         raise InputError("problem section: f and g do not match the states and inputs")
-    return ProblemData(names, inputs, f, g, q, R, unsafe, initial, unsafe_text, domain)
+    return ProblemData(names, inputs, f, g, q, R, unsafe, initial, unsafe_text, domain, bounds)
+
+
+def _bounds_from_json(raw: Any, inputs: tuple[str, ...]) -> dict[str, tuple[float, float]]:
+    """``problem.input_bounds`` ``{u: [lo, hi]}``: declared inputs, finite lo < 0 < hi (else the file is malformed)."""
+    if not isinstance(raw, dict):
+        raise InputError("problem.input_bounds: expected a mapping {input: [lo, hi]}")
+    out: dict[str, tuple[float, float]] = {}
+    for u in inputs:
+        if u not in raw:
+            continue
+        lohi = raw[u]
+        ok = isinstance(lohi, list) and len(lohi) == 2 and all(
+            isinstance(b, (int, float)) and not isinstance(b, bool) and np.isfinite(b) for b in lohi)
+        if not ok or not lohi[0] < 0 < lohi[1]:
+            raise InputError(f"problem.input_bounds.{u}: expected [lo, hi] with finite lo < 0 < hi, got {lohi!r}")
+        out[u] = (float(lohi[0]), float(lohi[1]))
+    extra = set(raw) - set(inputs)
+    if extra:
+        raise InputError(f"problem.input_bounds: {sorted(map(str, extra))[0]!r} is not an input")
+    return out
 
 
 def gram_to_json(g: GramRecord) -> dict[str, Any]:
@@ -149,6 +175,8 @@ def problem_to_json(P: Problem, result_dir: str | Path | None = None) -> dict[st
         "initial_set": semiset(P.initial_set),
         "initial_policy": None if P.initial_policy is None else [poly_to_json(p) for p in P.initial_policy],
         "domain": [list(b) for b in P.domain],
+        # {input: [lo, hi]} of the bounded inputs (C7), in input order; {} when unbounded
+        "input_bounds": {u: [lo, hi] for u, (lo, hi) in P.input_bounds.items()},
         "degrees": {k: getattr(P.degrees, k) for k in ("value", "barrier", "safe_input", "multiplier")},
         "simulate": P.simulate,
         "plot": P.plot,

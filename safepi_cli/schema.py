@@ -35,6 +35,8 @@ _DOCS = {
     "plot": "The plotted slice: axes [xi, xj] and fixed values of the other states.",
     "expect": "What `safepi batch --check` expects (status, delta, tier, ...).",
     "claim": "A published certificate to check with `safepi verify FILE.yaml`.",
+    "input_bounds": "Actuator limits {input: [lo, hi]} with finite lo < 0 < hi; missing inputs are unbounded. "
+                    "Certified on the whole safe set (certificate C7).",
 }
 
 
@@ -149,6 +151,10 @@ def problem_schema() -> dict[str, Any]:
         "expect": {"anyOf": [{"type": "object"}, {"type": "null"}]},
         "claim": {"anyOf": [_closed({"policy": {"type": "object", "additionalProperties": _expr()},
                                      "barrier": _expr(), "value": _expr()}, spec.CLAIM_KEYS), {"type": "null"}]},
+        "input_bounds": {"anyOf": [{"type": "object", "additionalProperties": {
+            "type": "array", "prefixItems": [{"type": "number", "exclusiveMaximum": 0},
+                                             {"type": "number", "exclusiveMinimum": 0}],
+            "minItems": 2, "maxItems": 2}}, {"type": "null"}]},
     }
     for k, doc in _DOCS.items():
         props[k] = {"description": doc, **props[k]}

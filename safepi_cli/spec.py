@@ -26,7 +26,7 @@ MAX_FILE_BYTES = 1_000_000
 MAX_YAML_NODES = 100_000
 TOP_KEYS = {
     "name", "description", "states", "inputs", "dynamics", "cost", "unsafe", "initial_set",
-    "initial_policy", "domain", "degrees", "options", "simulate", "plot", "expect", "claim",
+    "initial_policy", "domain", "degrees", "options", "simulate", "plot", "expect", "claim", "input_bounds",
 }
 
 
@@ -134,6 +134,12 @@ class Problem:
     raw: dict[str, Any] = field(default_factory=dict)
     source: str = ""  # the YAML text the problem was parsed from ("" when built from a mapping)
     state_scale: tuple[float, ...] | None = None  # set by scaling: these states are z = x / d
+    #: actuator limits ``{input: (lo, hi)}`` with lo < 0 < hi, in the order of ``inputs`` (missing: unbounded)
+    input_bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    def bounded_inputs(self) -> list[tuple[int, float, float]]:
+        """``(j, lo_j, hi_j)`` of every bounded input, in input order (certificate C7)."""
+        return [(j, *self.input_bounds[u]) for j, u in enumerate(self.inputs) if u in self.input_bounds]
 
     def c1_weights(self) -> tuple[float, ...] | None:
         """C1 is ``V - eps_V |x|^2`` in the original states: ``sum_i d_i^2 z_i^2`` in scaled ones."""
@@ -363,12 +369,13 @@ def parse_problem(
         if not isinstance(claim, dict):
             raise P.err("claim", "must be a mapping {policy: {...}, barrier: EXPR, value: EXPR}")
         P.keys(claim, "claim", CLAIM_KEYS)
+    bounds = P.input_bounds(data.get("input_bounds"), inputs)
     desc = data.get("description", "") or ""
     return Problem(
         name=name, description=str(desc), states=tuple(states), inputs=tuple(inputs), f=f, g=g,
         dynamics_text={s: str(dyn[s]) for s in states}, q=q, R=R, unsafe=unsafe, initial_set=initial_set,
         initial_policy=policy, domain=domain, degrees=degrees, options=options, simulate=simulate,
-        plot=plot, expect=expect, claim=claim, path=where, raw=data,
+        plot=plot, expect=expect, claim=claim, path=where, raw=data, input_bounds=bounds,
     )
 
 
@@ -470,6 +477,35 @@ class _Ctx:
         if not np.all(np.isfinite(arr)) or np.any(arr[:, 0] >= arr[:, 1]):
             raise self.err("domain", "each row needs finite lo < hi")
         return [(float(a), float(b)) for a, b in arr]
+
+    def input_bounds(self, v: Any, inputs: list[str]) -> dict[str, tuple[float, float]]:
+        """``input_bounds: {u: [lo, hi]}``: declared inputs, finite numbers with lo < 0 < hi (input order)."""
+        if v is None:
+            return {}
+        if not inputs:
+            raise self.err("input_bounds", "the problem has no inputs")
+        if not isinstance(v, dict):
+            raise self.err("input_bounds", "must map inputs to [lo, hi], e.g. {u1: [-2, 2]}")
+        for k in v:
+            if k not in inputs:
+                raise self.err(f"input_bounds.{k}", f"not a declared input (inputs: {', '.join(inputs)})")
+        out: dict[str, tuple[float, float]] = {}
+        for u in inputs:
+            if u not in v:
+                continue
+            path, lohi = f"input_bounds.{u}", v[u]
+            if not isinstance(lohi, list) or len(lohi) != 2:
+                raise self.err(path, f"must be [lo, hi], got {lohi!r}")
+            for side, b in zip(("lo", "hi"), lohi):
+                if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b):
+                    raise self.err(f"{path}.{side}", f"must be a finite number, got {b!r}")
+            lo, hi = float(lohi[0]), float(lohi[1])
+            if not lo < 0:
+                raise self.err(f"{path}.lo", f"must be negative (u = 0 at the origin must be admissible), got {lo:g}")
+            if not hi > 0:
+                raise self.err(f"{path}.hi", f"must be positive (u = 0 at the origin must be admissible), got {hi:g}")
+            out[u] = (lo, hi)
+        return out
 
     def degrees(self, d: Any) -> Degrees:
         if not isinstance(d, dict):

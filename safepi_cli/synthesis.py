@@ -182,13 +182,13 @@ class Synthesis(ImprovementStep, EvaluationStep):
             if self.trivial:
                 bcands, bn = [(self.trivial_h(), Poly.zero(self.names), [])], ["no unsafe sets: h = 1, C2/C4 global"]
             elif local:
-                bcands = self.local_sets(self.P.closed_loop(u0), "u0")
+                bcands = self.local_sets(self.P.closed_loop(u0), "u0", u0)
                 bn = ["no unsafe sets, global C2 failed: C2 localized to a compact invariant set {h >= 0}"]
                 if not bcands:
                     return InfeasibleError("no compact invariant sublevel set of the linearization's Lyapunov "
                                            "function certifies C4 for u0", condition="C4")
             else:
-                bcands, bn = self.barrier(self.P.closed_loop(u0), "u0")
+                bcands, bn = self.barrier(self.P.closed_loop(u0), "u0", u=u0)
         except InfeasibleError as exc:
             return exc
         attempts = [(c, False) for c in reversed(bcands)] + [(bcands[0], True)]

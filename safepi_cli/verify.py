@@ -286,6 +286,7 @@ def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | N
         V_prev=poly("V", prev) if prev is not None else None, h=poly("h"),
         delta=_rational(it.get("delta", 0.0), f"{where}.delta"),
         unsafe=[[p.exact() for p in S] for S in pd.unsafe], initial=[p.exact() for p in pd.initial],
+        policy=policy, bounds={j: (Fraction(lo), Fraction(hi)) for j, lo, hi in pd.bounded_inputs()},
     )
     out = []
     for k, c in enumerate(it.get("certificates", [])):
@@ -352,11 +353,22 @@ def _claim_shape(rec: CertRecord, local: Context, pd: ProblemData, ctx: Context)
             return f"eps_h = {float(local.eps_h):g} is not positive: h < 0 on the unsafe set would not follow"
     if rec.kind == "C3" and ctx.V_prev is None:
         return "C3 needs a previous iterate's V"
+    if rec.kind == "C7":
+        from .certificate import C7InputBound
+
+        j, side = rec.data.get("input"), rec.data.get("side")
+        if isinstance(j, bool) or not isinstance(j, int) or j not in ctx.bounds:
+            return f"input index {j!r} is not one of the problem's bounded inputs"
+        if side not in C7InputBound.SIDES:
+            return f"side {side!r} is not lo or hi"
+        if rec.name != C7InputBound.name(j, side):
+            return f"certificate {rec.name} is about input {j}, side {side}: names and bounds must agree"
     return ""
 
 
 def _missing(kind: str, ctx: Context) -> str:
-    need = {"C1": ["V"], "C2": ["V", "F", "q", "uRu"], "C3": ["V", "V_prev"], "C4": ["h", "F"], "C5": ["h"], "C6": ["h"]}
+    need = {"C1": ["V"], "C2": ["V", "F", "q", "uRu"], "C3": ["V", "V_prev"], "C4": ["h", "F"], "C5": ["h"], "C6": ["h"],
+            "C7": ["h", "policy"]}
     for attr in need.get(kind, []):
         if getattr(ctx, attr) is None:
             return attr
@@ -412,6 +424,17 @@ def statements(pd: ProblemData, it: dict[str, Any], checks: list[CertCheck],
     if "C3" in ok:
         where = " on {h >= 0}" if localized("C3") else ""
         out.append(f"{who}: V <= V_prev{where} (improvement over the previous iterate)")
+    if it.get("policy") is not None:
+        c7 = {c.name: c.ok for c in checks if c.id == "C7"}
+        for j, lo, hi in pd.bounded_inputs():
+            u = pd.inputs[j]
+            if c7.get(f"C7_{j}_lo") and c7.get(f"C7_{j}_hi"):
+                inv = ("; with C4 every trajectory from the safe set stays in it, so the applied input never leaves "
+                       "its bounds (no saturation)") if "C4" in ok else " (NOT proven along trajectories: no valid C4)"
+                out.append(f"{who}: {lo:g} <= {u}(x) <= {hi:g} for every x in the safe set {{h >= 0}}{inv}")
+            else:
+                out.append(f"{who}: NOT proven: the input bound {lo:g} <= {u} <= {hi:g} on the safe set "
+                           "(no valid C7 certificate for both sides)")
     return out
 
 
@@ -462,6 +485,10 @@ def required_certificates(pd: ProblemData, it: dict[str, Any]) -> list[str]:
         need += [f"C5_{j}" for j in range(len(pd.unsafe))]
         if pd.initial:
             need.append("C6")
+    if it.get("policy") is not None and pd.input_bounds:
+        need += [f"C7_{j}_{side}" for j, _, _ in pd.bounded_inputs() for side in ("lo", "hi")]
+        if "C4" not in need:
+            need.append("C4")  # the bounds hold along trajectories only on an invariant set
     if it.get("V") is not None:
         need += ["C1", "C2"]
         localized = any(c.get("id") == "C2" and c.get("multipliers") for c in it.get("certificates", []))

@@ -27,11 +27,13 @@ class BarrierStep(StepContext):
 
     # ------------------------------------------------------------ barrier: Z step (fix h)
     @robust
-    def z_step(self, h: Poly, F: list[Poly], g_free: bool = False, u: list[Poly] | None = None) -> _Step:
+    def z_step(self, h: Poly, F: list[Poly], g_free: bool = False, u: list[Poly] | None = None,
+               keep_linear: bool = False) -> _Step:
         """Fix h; find Z (and, for improvement step 2.1, u_safe minimizing int ||u_safe||_R^2) s.t. C4.
 
         With input bounds and a policy ``u`` (u^p when ``g_free``: the policy is u^p + u_safe), C7 too, with
-        its multipliers s as variables (h is fixed here).
+        its multipliers s as variables (h is fixed here).  ``keep_linear``: u_safe has no linear part (the
+        linearization of u^p, which stabilizes the origin, is kept).
         """
         P, B = self.P, self.B
         prog = self.B.program()
@@ -42,7 +44,7 @@ class BarrierStep(StepContext):
         if g_free:
             grad = h.gradient()
             for j in range(P.m):
-                us = prog.new_poly(_mons(self.n, 1, self.deg.safe_input), f"u_safe_{j}")
+                us = prog.new_poly(_mons(self.n, 2 if keep_linear else 1, self.deg.safe_input), f"u_safe_{j}")
                 us_aff.append(us)
                 lg = Poly.zero(self.names)
                 for i in range(self.n):

@@ -103,11 +103,12 @@ class ImprovementStep(BarrierStep):
 
     def _grown_step(self, h: Poly, Fp: list[Poly], up: list[Poly]) -> tuple[_Step, Poly]:
         """Step 2.1 on the largest of the sets {h(x / rho) >= 0}, rho in :data:`GROWTH`, where it holds with
-        C5/C6 (input bounds only); else on {h >= 0} itself."""
-        if self.P.input_bounds:
+        C5/C6 (input bounds only; u_safe without a linear part there, so that u keeps the linearization of u^p,
+        which the evaluation needs); else on {h >= 0} itself."""
+        if self.P.input_bounds and self.deg.safe_input >= 2:
             for rho in GROWTH:
                 hg = dilate(h, rho)
-                st = self.z_step(hg, Fp, g_free=True, u=up)
+                st = self.z_step(hg, Fp, g_free=True, u=up, keep_linear=True)
                 if st.ok and self.fixed_barrier_records(hg).ok:
                     return st, hg
         return self.z_step(h, Fp, g_free=True, u=up), h

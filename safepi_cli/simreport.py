@@ -41,6 +41,9 @@ def format_table(sim: dict[str, Any]) -> Any:
             outcome += f" ({r['optimality']})"
         if r.get("qp_infeasible_steps"):
             outcome += f" [red]QP infeasible x{r['qp_infeasible_steps']}[/red]"
+        ratio = max((v for v in r.get("input_ratio") or [] if v is not None), default=None)
+        if ratio is not None and ratio > 1 + 1e-9:
+            outcome += f" [yellow]saturated (max |u|/bound {ratio:.3g})[/yellow]"
         t.add_row(x0, SHORT.get(r["controller"], r["controller"]), outcome, num(r.get("J")),
                   num(r.get("J_over_J_opt")), num(r.get("J_over_J_filtered_LQR")), V, num(r.get("h_min"), 3),
                   entered, num(r.get("intervention"), 3), num(r.get("final_distance"), 2))

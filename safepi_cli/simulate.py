@@ -126,6 +126,9 @@ class Run:
     path_min_margin: float | None = None
     J_replay: float | None = None
     replay_defect: float | None = None
+    #: per input, max over the run of u_j / hi_j (u_j > 0) or u_j / lo_j (u_j < 0) of the input the law asks for
+    #: before saturation: above 1 where the actuator saturates (None: unbounded input or no bounds)
+    input_ratio: list[float | None] | None = None
     x: list[list[float]] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
@@ -269,6 +272,7 @@ class Law:
     u: Any
     u_nom: Any = None
     filt: Filter | None = None
+    demand: Any = None  # the law's input before saturation (None: ``u`` itself)
 
 
 def nominal_controllers(model: ResultModel, unconstrained: bool = False) -> tuple[list[Nominal], list[str]]:
@@ -312,19 +316,20 @@ def controller_expressions(model: ResultModel, x: Any, alpha: float, nominals: l
     def filtered(name: str, un: Any, h: Poly | None, Z: Poly | None) -> None:
         if h is not None:
             flt = cbf_filter(x, fx, G, model.R, un, h, Z, alpha, B)
-            out[name] = Law(name, flt.u, saturate(un, B), flt)
+            out[name] = Law(name, flt.u, saturate(un, B), flt, flt.u)
 
     if model.u0 is not None:
         u0 = _casadi_vec(model.u0, x)
-        out["initial"] = Law("initial", saturate(u0, B))
+        out["initial"] = Law("initial", saturate(u0, B), demand=u0)
         filtered("cbf_qp", u0, model.h0, model.Z0)
     for nom in nominals or []:
         un = _casadi_vec(nom.policy, x)
-        out[nom.id] = Law(nom.id, saturate(un, B))
+        out[nom.id] = Law(nom.id, saturate(un, B), demand=un)
         filtered(f"{nom.id}_cbf", un, model.h, model.Z)
         filtered(f"{nom.id}_cbf0", un, model.h0, model.Z0)
     if model.policy is not None:
-        out["safe"] = Law("safe", saturate(_casadi_vec(model.policy, x), B))
+        us = _casadi_vec(model.policy, x)
+        out["safe"] = Law("safe", saturate(us, B), demand=us)
     return out
 
 
@@ -358,6 +363,7 @@ def _build_loop(model: ResultModel, law: Law, x: Any, grid: np.ndarray, bound: f
         outs = [law.u, law.filt.residual, law.filt.feasible]
     else:
         outs = [law.u, ca.SX(0), ca.SX(1)]
+    outs.append(law.u if law.demand is None else law.demand)
     ufun = ca.Function(f"u_{law.id}", [x], outs)
     return _Loop(loop, ufun, tuple(cols))
 
@@ -373,6 +379,20 @@ def _integrate(loop: _Loop, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, str
 
 
 # --------------------------------------------------------------------------- metrics
+def input_ratio(U: np.ndarray, bounds: np.ndarray) -> list[float | None]:
+    """Per input, ``max_t u_j / hi_j`` (u_j > 0) or ``u_j / lo_j`` (u_j < 0): 1 on a bound, above it saturates."""
+    out: list[float | None] = []
+    for j in range(U.shape[1]):
+        lo, hi = bounds[j]
+        if not (np.isfinite(lo) or np.isfinite(hi)):
+            out.append(None)
+            continue
+        u = U[:, j]
+        r = np.where(u > 0, u / hi if np.isfinite(hi) else 0.0, u / lo if np.isfinite(lo) else 0.0)
+        out.append(float(r.max(initial=0.0)))
+    return out
+
+
 def _unsafe_margins(model: ResultModel, X: np.ndarray) -> np.ndarray:
     """Margin ``-min_k p_k(x)`` of every unsafe set along X: shape (J, K), positive outside."""
     if not model.unsafe:
@@ -422,13 +442,18 @@ def _feedback_runs(model: ResultModel, st: SimSettings, X0: np.ndarray, grid: np
             good = np.all(np.isfinite(Xt), axis=1)
             if good.any():
                 Xg = Xt[good]
-                U, res, feas = (np.array(v) for v in loop.ufun.map(Xg.shape[0])(Xg.T))
+                U, res, feas, D = (np.array(v) for v in loop.ufun.map(Xg.shape[0])(Xg.T))
                 U = U.T.reshape(Xg.shape[0], -1)
+                if model.bounds is not None:
+                    run.input_ratio = input_ratio(D.T.reshape(Xg.shape[0], -1), model.bounds)
                 if law.filt is not None:
                     run.intervention = _clean(acc[good][-1, 1]) if run.outcome == "ok" else None
                     run.filter_deficit = _clean(acc[good][-1, 2])
                     run.filter_min_residual = float(res.min())
                     run.qp_infeasible_steps = int(np.sum(feas.reshape(-1) < 0.5))
+                    if run.qp_infeasible_steps:
+                        tk = np.asarray(grid)[: Xt.shape[0]][good][feas.reshape(-1) < 0.5]
+                        run.message = "; ".join(filter(None, [run.message, f"filter infeasible at t = {tk[0]:.3g}"]))
                 if run.outcome == "ok":
                     traj[(name, i)] = (Xg, U)
             run.seconds = time.perf_counter() - t
@@ -600,6 +625,11 @@ def simulate_result(data: dict[str, Any], optimum: bool = True, unconstrained: b
         runs += _optimal_runs(model, st, X0, runs, traj)
     violations = _ratios_and_bounds(model, runs, certified)
     ratios = [r.J_over_J_filtered_LQR for r in runs if r.controller == certified]
+    if model.bounds is not None:
+        top = [max((v for v in r.input_ratio or [] if v is not None), default=0.0) for r in runs if r.controller == certified]
+        if top:
+            notes.append(f"safe policy: max |u_j| / bound over every run = {max(top):.4g}"
+                         + (" (never saturates)" if max(top) <= 1 + 1e-9 else " (SATURATES)"))
     return {
         "settings": asdict(st),
         "certified_controller": certified,

@@ -397,6 +397,9 @@ def statements(pd: ProblemData, it: dict[str, Any], checks: list[CertCheck],
             eps[cert.get("name")] = float(cert.get("data", {}).get("eps_h", 0.0))
     if not pd.unsafe:
         out.append(f"{who}: no unsafe sets: every state is safe")
+        if pd.input_bounds and it.get("policy") is not None:
+            out.append(f"{who}: {{h >= 0}} is forward invariant under the policy" if "C4" in ok else
+                       f"{who}: NOT proven: forward invariance of {{h >= 0}} (no valid C4 certificate)")
     elif "C4" in ok:
         for j in range(len(pd.unsafe)):
             c = c5.get(f"C5_{j}")

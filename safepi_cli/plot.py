@@ -7,7 +7,9 @@ here solves anything.  matplotlib is imported inside the functions, so importing
     unsafe sets, the safe sets of the initial and of the final policy, the domain, level sets of V and
     closed-loop trajectories (a 2-D slice for n > 2, an interval diagram for n = 1);
 ``states.png``
-    each state over time for every controller, from one or two initial states;
+    each state over time for every controller, from one or two initial states; with input bounds also each
+    bounded input (as the law asks for it, before saturation) with its bounds, crosses where a CBF-QP filter
+    was infeasible;
 ``convergence.png``
     per iteration: int_Omega V, delta, the intervention and the safe-set size;
 ``cost.png``
@@ -337,8 +339,10 @@ def plot_states(data: dict[str, Any], path: Path | None, sim: dict[str, Any] | N
     plt = _plt()
     from matplotlib.lines import Line2D
 
+    B = model.bounds if ax is None else None  # a caller's Axes: the states only
+    rows = model.n + (model.m if B is not None else 0)
     with plt.rc_context(RC):
-        fig, axes = _subplots(plt, ax, model.n, 1, figsize=(8, 2.4 * model.n + 0.8), sharex=True, squeeze=False)
+        fig, axes = _subplots(plt, ax, rows, 1, figsize=(8, 2.4 * rows + 0.8), sharex=True, squeeze=False)
         axes = axes[:, 0]
         if not sim or not sim.get("runs"):
             axes[0].text(0.5, 0.5, "no simulation", ha="center", transform=axes[0].transAxes)
@@ -360,6 +364,16 @@ def plot_states(data: dict[str, Any], path: Path | None, sim: dict[str, Any] | N
                              zorder=1 if r["controller"] == "initial" else 2)
             if r["outcome"] != "ok" and X.shape[0]:
                 axes[0].annotate(r["outcome"], (t[X.shape[0] - 1], X[-1, 0]), fontsize=8, color=colour)
+            if B is not None and r.get("u"):
+                _plot_inputs(axes[model.n:], t, r, colour, ls, lw)
+        if B is not None:
+            for j in range(model.m):
+                a = axes[model.n + j]
+                for b in B[j]:
+                    if np.isfinite(b):
+                        a.axhline(b, color="tab:red", ls="--", lw=1.0)
+                a.set_ylabel(f"{model.inputs[j]} (bounds dashed)")
+                a.grid(alpha=0.3)
         for k in range(model.n):
             axes[k].set_ylabel(model.states[k])
             axes[k].grid(alpha=0.3)
@@ -377,6 +391,18 @@ def plot_states(data: dict[str, Any], path: Path | None, sim: dict[str, Any] | N
         axes[0].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0, frameon=False)
         axes[0].set_title(f"{model.name}: closed-loop states over time")
         return _save(fig, path)
+
+
+def _plot_inputs(axes: Any, t: np.ndarray, run: dict[str, Any], colour: Any, ls: Any, lw: float) -> None:
+    """A run's inputs (before saturation), with crosses at the times its filter was infeasible."""
+    U = np.array(run["u"], dtype=float)
+    U = U.reshape(U.shape[0], -1)
+    tt = t[: U.shape[0]]
+    for j in range(min(U.shape[1], len(axes))):
+        axes[j].plot(tt, U[:, j], color=colour, ls=ls, lw=lw)
+        bad = np.isin(tt, np.array(run.get("infeasible_t") or [], dtype=float))
+        if bad.any():
+            axes[j].plot(tt[bad], U[bad, j], "x", color="tab:red", ms=5)
 
 
 # --------------------------------------------------------------------------- convergence.png

@@ -129,6 +129,10 @@ class Run:
     #: per input, max over the run of u_j / hi_j (u_j > 0) or u_j / lo_j (u_j < 0) of the input the law asks for
     #: before saturation: above 1 where the actuator saturates (None: unbounded input or no bounds)
     input_ratio: list[float | None] | None = None
+    #: with input bounds: the input the law asks for (before saturation) on the grid, and the grid times where
+    #: its CBF-QP filter was infeasible (what states.png draws)
+    u: list[list[float]] = field(default_factory=list)
+    infeasible_t: list[float] = field(default_factory=list)
     x: list[list[float]] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
@@ -445,7 +449,9 @@ def _feedback_runs(model: ResultModel, st: SimSettings, X0: np.ndarray, grid: np
                 U, res, feas, D = (np.array(v) for v in loop.ufun.map(Xg.shape[0])(Xg.T))
                 U = U.T.reshape(Xg.shape[0], -1)
                 if model.bounds is not None:
-                    run.input_ratio = input_ratio(D.T.reshape(Xg.shape[0], -1), model.bounds)
+                    Dg = D.T.reshape(Xg.shape[0], -1)
+                    run.input_ratio = input_ratio(Dg, model.bounds)
+                    run.u = Dg.tolist()
                 if law.filt is not None:
                     run.intervention = _clean(acc[good][-1, 1]) if run.outcome == "ok" else None
                     run.filter_deficit = _clean(acc[good][-1, 2])
@@ -453,6 +459,7 @@ def _feedback_runs(model: ResultModel, st: SimSettings, X0: np.ndarray, grid: np
                     run.qp_infeasible_steps = int(np.sum(feas.reshape(-1) < 0.5))
                     if run.qp_infeasible_steps:
                         tk = np.asarray(grid)[: Xt.shape[0]][good][feas.reshape(-1) < 0.5]
+                        run.infeasible_t = tk.tolist() if model.bounds is not None else []
                         run.message = "; ".join(filter(None, [run.message, f"filter infeasible at t = {tk[0]:.3g}"]))
                 if run.outcome == "ok":
                     traj[(name, i)] = (Xg, U)

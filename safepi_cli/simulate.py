@@ -633,10 +633,12 @@ def simulate_result(data: dict[str, Any], optimum: bool = True, unconstrained: b
     violations = _ratios_and_bounds(model, runs, certified)
     ratios = [r.J_over_J_filtered_LQR for r in runs if r.controller == certified]
     if model.bounds is not None:
-        top = [max((v for v in r.input_ratio or [] if v is not None), default=0.0) for r in runs if r.controller == certified]
+        inside = [r for r in runs if r.controller == certified
+                  and (model.h is None or float(model.h.evaluate(np.array(r.x0))) >= 0)]
+        top = [max((v for v in r.input_ratio or [] if v is not None), default=0.0) for r in inside]
         if top:
-            notes.append(f"safe policy: max |u_j| / bound over every run = {max(top):.4g}"
-                         + (" (never saturates)" if max(top) <= 1 + 1e-9 else " (SATURATES)"))
+            notes.append(f"safe policy from the {len(top)} initial state(s) in its safe set: max |u_j| / bound = "
+                         f"{max(top):.4g}" + (" (never saturates)" if max(top) <= 1 + 1e-9 else " (SATURATES)"))
     return {
         "settings": asdict(st),
         "certified_controller": certified,

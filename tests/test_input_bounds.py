@@ -1,0 +1,231 @@
+"""Actuator limits (issue 12): ``input_bounds``, certificate C7 and the simulations that use it."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from safepi_cli.cli import app
+from safepi_cli.result import final_of, poly_from_json, read_result
+from safepi_cli.spec import load_problem
+from safepi_cli.verify import verify_result
+
+ROOT = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+
+SCALAR = {
+    "name": "scalar_bounded",
+    "states": ["x"],
+    "inputs": ["u"],
+    "dynamics": {"x": "x + u"},
+    "cost": {"q": "x**2", "R": 1},
+    "initial_policy": {"u": "-2*x"},
+    "input_bounds": {"u": [-1, 1]},
+    "domain": [[-1, 1]],
+}
+
+
+def _solve(tmp: Path, problem: dict | Path) -> tuple[Path, dict]:
+    from safepi_cli.pipeline import solve
+
+    if isinstance(problem, dict):
+        path = tmp / f"{problem['name']}.yaml"
+        path.write_text(yaml.safe_dump(problem, sort_keys=False))
+    else:
+        path = problem
+    outcome = solve(load_problem(path), tmp / "out")
+    return outcome.path, read_result(outcome.path)
+
+
+def _interval(h: dict) -> tuple[float, float]:
+    """{h >= 0} of a concave quadratic h(x) of one variable, as [a, b]."""
+    p = poly_from_json(h, ("x",), "h")
+    c = {int(e[0]): float(v) for e, v in zip(p.exps, p.coefs)}
+    a2, a1, a0 = c.get(2, 0.0), c.get(1, 0.0), c.get(0, 0.0)
+    assert a2 < 0
+    r = np.sort(np.roots([a2, a1, a0]).real)
+    return float(r[0]), float(r[1])
+
+
+@pytest.fixture(scope="module")
+def scalar(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    return _solve(tmp_path_factory.mktemp("scalar"), SCALAR)
+
+
+def test_scalar_safe_set_respects_the_bound(scalar: tuple[Path, dict]) -> None:
+    """x' = x + u, |u| <= 1, u0 = -2x: the largest invariant set where |u0| <= 1 is [-0.5, 0.5] (|2x| <= 1), and
+    every controlled invariant set lies in (-1, 1) (at x = 1, x' = 1 + u >= 0 for every admissible u)."""
+    path, data = scalar
+    assert data["status"] == "certified"
+    a0, b0 = _interval(data["iterates"][0]["h"])
+    assert -0.5 - 1e-9 <= a0 and b0 <= 0.5 + 1e-9  # S(u0) inside [-0.5, 0.5] ...
+    assert a0 <= -0.49 and b0 >= 0.49  # ... and (near) the largest such set (measured 0.4996)
+    a, b = _interval(data["iterates"][-1]["h"])
+    assert -1 < a and b < 1
+    rep = verify_result(data, result_path=path)
+    assert rep.ok
+    c7 = [c for c in rep.checks if c.id == "C7"]
+    assert {c.name for c in c7 if c.iterate == 0} == {"C7_0_lo", "C7_0_hi"}
+    assert all(c.tier == "exact" for c in c7)
+    assert any("-1 <= u(x) <= 1 for every x in the safe set" in s and "no saturation" in s for s in rep.statements)
+    # by sampling: |u(x)| <= 1 on S, for every iterate
+    for it in data["iterates"]:
+        lo, hi = _interval(it["h"])
+        xs = np.linspace(lo, hi, 2001)[:, None]
+        u = poly_from_json(it["policy"][0], ("x",), "u").evaluate(xs)
+        assert np.abs(u).max() <= 1 + 1e-9
+
+
+def test_scalar_c7_closed_form(scalar: tuple[Path, dict]) -> None:
+    """C7's upper side for h = 1 + b x - c x^2, u = -2x and a constant s: ``1 + 2x - s h`` is a quadratic,
+    SOS iff ``1 - s >= 0`` and its discriminant ``(2 - s b)^2 - 4 (1 - s) s c <= 0``: check the stored s."""
+    _, data = scalar
+    it = data["iterates"][0]
+    cert = next(c for c in it["certificates"] if c["name"] == "C7_0_hi")
+    g = cert["multipliers"]["s"]
+    assert g["basis"] == [[0]]  # degree 0: top degree 2 = deg h
+    s = float(g["gram"][0][0])
+    p = poly_from_json(it["h"], ("x",), "h")
+    co = {int(e[0]): float(v) for e, v in zip(p.exps, p.coefs)}
+    b, c = co.get(1, 0.0), -co[2]
+    assert 0 < s < 1 and (2 - s * b) ** 2 - 4 * (1 - s) * s * c <= 1e-9
+    assert c >= 4 - 1e-6  # s (1 - s) <= 1/4: c >= 4 is the exact limit, the set [-0.5, 0.5]
+
+
+def _verify_json(tmp: Path, data: dict) -> dict:
+    if "final" in data:
+        data = dict(data, final=final_of(data["iterates"]))
+    p = tmp / "tampered.json"
+    p.write_text(json.dumps(data))
+    res = runner.invoke(app, ["verify", str(p), "--json"])
+    rep = json.loads(res.output)
+    assert res.exit_code == (0 if rep["ok"] else 1)
+    return rep
+
+
+def _failed(rep: dict) -> set[str]:
+    return {c["name"] for c in rep["checks"] if not c["ok"]}
+
+
+def test_tampering_with_a_bound_is_caught(scalar: tuple[Path, dict], tmp_path: Path) -> None:
+    path, data = scalar
+    d = copy.deepcopy(data)
+    d["problem"]["input_bounds"]["u"] = [-2.0, 2.0]
+    rep = _verify_json(path.parent, d)
+    assert not rep["ok"] and any("input_bounds" in c["detail"] for c in rep["checks"] if not c["ok"])
+    # a certificate dropped, or moved to the other side, or a policy the bound does not hold for
+    d = copy.deepcopy(data)
+    d["iterates"][0]["certificates"] = [c for c in d["iterates"][0]["certificates"] if c["name"] != "C7_0_hi"]
+    assert "C7_0_hi" in _failed(_verify_json(path.parent, d))
+    d = copy.deepcopy(data)
+    c = next(c for c in d["iterates"][0]["certificates"] if c["name"] == "C7_0_hi")
+    c["data"]["side"] = "lo"
+    assert "C7_0_hi" in _failed(_verify_json(path.parent, d))
+    d = copy.deepcopy(data)
+    d["iterates"][0]["policy"][0]["coefficients"] = [-2.5]
+    assert {"C7_0_lo", "C7_0_hi"} <= _failed(_verify_json(path.parent, d))
+
+
+@pytest.mark.parametrize(
+    ("bounds", "needle"),
+    [
+        ({"u": [0, 1]}, "input_bounds.u.lo"),
+        ({"u": [-1, 0]}, "input_bounds.u.hi"),
+        ({"u": [0.5, 1]}, "input_bounds.u.lo"),
+        ({"v": [-1, 1]}, "input_bounds.v"),
+        ({"u": ["a", 1]}, "input_bounds.u.lo"),
+        ({"u": [-1, ".inf"]}, "input_bounds.u.hi"),
+        ({"u": [-1]}, "input_bounds.u"),
+        ([-1, 1], "input_bounds"),
+    ],
+)
+def test_bad_bounds_exit_2(tmp_path: Path, bounds, needle: str) -> None:
+    d = dict(SCALAR, input_bounds=bounds)
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump(d).replace("'.inf'", ".inf"))
+    r = runner.invoke(app, ["solve", str(p), "--out", str(tmp_path), "--quiet", "--no-plots"])
+    assert r.exit_code == 2, r.output
+    assert needle in r.output and "Traceback" not in r.output
+
+
+def test_bounds_round_trip_through_the_result(scalar: tuple[Path, dict]) -> None:
+    """The result stores {input: [lo, hi]}, which the baselines and the exporters read back."""
+    from safepi_cli.baselines import input_bounds
+    from safepi_cli.export import _input_bounds
+
+    _, data = scalar
+    assert data["problem"]["input_bounds"] == {"u": [-1.0, 1.0]}
+    np.testing.assert_array_equal(input_bounds(data["problem"], ("u",)), [[-1.0, 1.0]])
+    assert _input_bounds(data["problem"], ("u",)) == [(-1.0, 1.0)]
+
+
+@pytest.mark.slow
+def test_double_integrator_braking_distance(tmp_path: Path) -> None:
+    """x1' = x2, x2' = u, |u| <= 1, unsafe x1 >= 2: the largest controlled invariant set is
+    {x1 + max(x2, 0)^2 / 2 <= 2} (braking distance).  The certified S lies inside it and inside |u0| <= 1; the safe
+    policy never exceeds the bound from S; from (0.5, 1.6) (braking needs 1.28 <= 1.5) the CBF-QP filter with the
+    bounds reports an infeasible QP at t = 0 (it brakes fully, saturated) and does not enter the unsafe set; from
+    (1.5, 1.2), beyond the curve (1.5 + 0.72 > 2), every admissible input enters it, the filter too."""
+    from safepi_cli.simulate import simulate_result
+
+    path, data = _solve(tmp_path, ROOT / "problems" / "double_integrator_bounded.yaml")
+    assert data["status"] == "certified" and verify_result(data, result_path=path).ok
+    names = ("x1", "x2")
+    h = poly_from_json(data["final"]["barrier"], names, "h")
+    g = np.linspace(-3, 3, 241)
+    X = np.array(np.meshgrid(g, g)).reshape(2, -1).T
+    S = X[h.evaluate(X) >= 0]
+    assert S.shape[0] > 100
+    assert np.all(S[:, 0] + np.maximum(S[:, 1], 0) ** 2 / 2 <= 2)
+    for it in data["iterates"]:
+        hi = poly_from_json(it["h"], names, "h")
+        Si = X[hi.evaluate(X) >= 0]
+        u = poly_from_json(it["policy"][0], names, "u").evaluate(Si)
+        assert np.abs(u).max() <= 1 + 1e-9
+    sim = simulate_result(data, optimum=False, unconstrained=False)
+    safe = [r for r in sim["runs"] if r["controller"] == "safe" and h.evaluate(np.array(r["x0"])) >= 0]
+    assert safe and all(r["input_ratio"][0] <= 1 + 1e-6 and not r["entered_unsafe"] for r in safe)
+    d = copy.deepcopy(data)
+    d["problem"]["simulate"] = {"horizon": 10, "initial_states": [[0.5, 1.6], [1.5, 1.2]]}
+    sim = simulate_result(d, optimum=False, unconstrained=False)
+    by = {(r["controller"], r["x0_index"]): r for r in sim["runs"]}
+    near, beyond = by[("lqr_cbf", 0)], by[("lqr_cbf", 1)]
+    assert near["qp_infeasible_steps"] > 0 and "filter infeasible at t = 0" in near["message"]
+    assert not near["entered_unsafe"]
+    assert beyond["entered_unsafe"]
+
+
+@pytest.mark.slow
+def test_example1_with_bounds(tmp_path: Path) -> None:
+    """Example 1 with |u1| <= 10, |u2| <= 6: u0 exceeds them on part of its unconstrained safe set; with the
+    bounds it still certifies, on a set where the bounds hold, and the safe policy respects them in every run."""
+    from safepi_cli.barrier_step import BarrierStep
+    from safepi_cli.simulate import simulate_result
+
+    raw = yaml.safe_load((ROOT / "problems" / "example1.yaml").read_text())
+    P0 = load_problem(ROOT / "problems" / "example1.yaml")
+    cands, _ = BarrierStep(P0).barrier(P0.closed_loop(P0.initial_policy), "u0", u=P0.initial_policy)
+    g = np.linspace(-3, 3, 301)
+    X = np.array(np.meshgrid(g, g)).reshape(2, -1).T
+    S0 = X[cands[-1][0].evaluate(X) >= 0]
+    U0 = np.stack([u.evaluate(S0) for u in P0.initial_policy], axis=1)
+    assert np.any(np.abs(U0[:, 0]) > 10) or np.any(np.abs(U0[:, 1]) > 6)  # u0 violates the bounds there
+    raw.update(name="example1_bounded", input_bounds={"u1": [-10, 10], "u2": [-6, 6]},
+               options={**raw["options"], "max_iterations": 3})
+    path, data = _solve(tmp_path, raw)
+    assert data["status"] == "certified" and verify_result(data, result_path=path).ok
+    names = ("x1", "x2")
+    for it in data["iterates"]:
+        S = X[poly_from_json(it["h"], names, "h").evaluate(X) >= 0]
+        U = np.stack([poly_from_json(u, names, "u").evaluate(S) for u in it["policy"]], axis=1)
+        assert np.abs(U[:, 0]).max() <= 10 + 1e-9 and np.abs(U[:, 1]).max() <= 6 + 1e-9
+    h = poly_from_json(data["final"]["barrier"], names, "h")
+    sim = simulate_result(data, optimum=False, unconstrained=False)
+    safe = [r for r in sim["runs"] if r["controller"] == "safe" and h.evaluate(np.array(r["x0"])) >= 0]
+    assert safe and all(max(r["input_ratio"]) <= 1 + 1e-6 for r in safe)

@@ -175,12 +175,12 @@ def problem_to_json(P: Problem, result_dir: str | Path | None = None) -> dict[st
         "initial_set": semiset(P.initial_set),
         "initial_policy": None if P.initial_policy is None else [poly_to_json(p) for p in P.initial_policy],
         "domain": [list(b) for b in P.domain],
-        # {input: [lo, hi]} of the bounded inputs (C7), in input order; {} when unbounded
-        "input_bounds": {u: [lo, hi] for u, (lo, hi) in P.input_bounds.items()},
         "degrees": {k: getattr(P.degrees, k) for k in ("value", "barrier", "safe_input", "multiplier")},
         "simulate": P.simulate,
         "plot": P.plot,
         "expect": P.expect,
+        # {input: [lo, hi]} of the bounded inputs (C7), in input order; absent when none (as in older results)
+        **({"input_bounds": {u: [lo, hi] for u, (lo, hi) in P.input_bounds.items()}} if P.input_bounds else {}),
     }
 
 

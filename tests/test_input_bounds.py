@@ -119,6 +119,10 @@ def test_tampering_with_a_bound_is_caught(scalar: tuple[Path, dict], tmp_path: P
     d["problem"]["input_bounds"]["u"] = [-2.0, 2.0]
     rep = _verify_json(path.parent, d)
     assert not rep["ok"] and any("input_bounds" in c["detail"] for c in rep["checks"] if not c["ok"])
+    d = copy.deepcopy(data)
+    del d["problem"]["input_bounds"]  # the bounds removed: the section no longer is what the YAML parses into
+    rep = _verify_json(path.parent, d)
+    assert not rep["ok"] and any("input_bounds" in c["detail"] for c in rep["checks"] if not c["ok"])
     # a certificate dropped, or moved to the other side, or a policy the bound does not hold for
     d = copy.deepcopy(data)
     d["iterates"][0]["certificates"] = [c for c in d["iterates"][0]["certificates"] if c["name"] != "C7_0_hi"]

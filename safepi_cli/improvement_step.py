@@ -7,7 +7,7 @@ import numpy as np
 from .barrier_step import BarrierStep
 from .certificate import CertRecord
 from .errors import InfeasibleError
-from .formulation import _clean, _Step
+from .formulation import _clean, _sound, _Step
 from .poly import Poly
 
 NEGLIGIBLE = 1e-6  # an intervention below this fraction of int ||u^p||_R^2 is dropped when u^p alone certifies
@@ -108,8 +108,9 @@ class ImprovementStep(BarrierStep):
         if self.P.input_bounds and self.deg.safe_input >= 2:
             for rho in GROWTH:
                 hg = dilate(h, rho)
-                st = self.z_step(hg, Fp, g_free=True, u=up, keep_linear=True)
-                if st.ok and self.fixed_barrier_records(hg).ok:
+                # one attempt, without the retries of `robust` (an optional step: a miss costs one solve)
+                st = BarrierStep.z_step.__wrapped__(self, hg, Fp, g_free=True, u=up, keep_linear=True)
+                if st.ok and st.result is not None and _sound(st.result) and self.fixed_barrier_records(hg).ok:
                     return st, hg
         return self.z_step(h, Fp, g_free=True, u=up), h
 

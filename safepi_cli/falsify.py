@@ -71,6 +71,8 @@ class Subject:
     horizon: float = 20.0
     where: str = "claim"
     Z: Poly | None = None
+    policy: list[Poly] | None = None
+    bounds: dict[int, tuple[float, float]] = field(default_factory=dict)  # input index -> (lo, hi), C7
 
 
 @dataclass
@@ -503,15 +505,38 @@ def _run_checks(s: Subject, n: int, rng: np.random.Generator, rep: FalsifyReport
     ce, sm = check_value(s, safe, n, rng)
     rep.counterexamples += ce
     rep.summary += sm
+    ce, sm = check_bounds(s, safe)
+    rep.counterexamples += ce
+    rep.summary += sm
     ce, sm = check_simulation(s, safe, min(trajectories, n), rng)
     rep.counterexamples += ce
     rep.summary += sm
 
 
+def check_bounds(s: Subject, safe: np.ndarray) -> tuple[list[Counterexample], list[str]]:
+    """C7 by sampling: ``lo_j <= u_j(x) <= hi_j`` at the sampled points of the safe set (h >= 0 exactly)."""
+    if not s.bounds or not s.policy or s.h is None or safe.shape[0] == 0:
+        return [], []
+    out: list[Counterexample] = []
+    summ: list[str] = []
+    for j, (lo, hi) in sorted(s.bounds.items()):
+        u = _Eval(s.policy[j])(safe)
+        ratio = np.maximum(u / hi, u / lo)
+        k = int(np.argmax(ratio))
+        summ.append(f"input {j + 1}: max u/bound over {safe.shape[0]} safe-set samples = {float(ratio[k]):.6g}")
+        x = safe[k]
+        if ratio[k] > 1 + 1e-9 and _exact_value(s.h, x) >= 0:
+            val = _exact_value(s.policy[j], x)
+            if val > Fraction(hi) or val < Fraction(lo):
+                out.append(Counterexample(s.where, "C7", f"{lo:g} <= u_{j + 1}(x) <= {hi:g} on {{h >= 0}}",
+                                          x.tolist(), float(val), f"u_{j + 1} = {float(val):.6g} in the safe set"))
+    return out, summ
+
+
 def subject_from_parts(names: tuple[str, ...], f: list[Poly], g: list[list[Poly]], q: Poly | None, R: np.ndarray,
                        policy: list[Poly] | None, h: Poly | None, V: Poly | None, delta: float,
                        unsafe: list[list[Poly]], unsafe_text: list[str], box: list[tuple[float, float]],
-                       horizon: float, where: str) -> Subject:
+                       horizon: float, where: str, bounds: dict[int, tuple[float, float]] | None = None) -> Subject:
     """Assemble a :class:`Subject` (float polynomials) from problem data and a policy."""
 
     def fl(p: Poly) -> Poly:
@@ -528,4 +553,5 @@ def subject_from_parts(names: tuple[str, ...], f: list[Poly], g: list[list[Poly]
         uRu = quadratic_form(u, np.asarray(R, dtype=float))
         cost = uRu if cost is None else cost + uRu
     return Subject(names, F, None if h is None else fl(h), None if V is None else fl(V), cost, float(delta),
-                   [[fl(p) for p in S] for S in unsafe], unsafe_text, box, horizon, where)
+                   [[fl(p) for p in S] for S in unsafe], unsafe_text, box, horizon, where,
+                   policy=[fl(p) for p in policy] if policy else None, bounds=dict(bounds or {}))

@@ -468,7 +468,7 @@ def falsify_result(data: dict[str, Any], n: int, seed: int = 0, final_only: bool
         policy = None if pol is None else [poly_from_json(p, pd.names, f"{where}.policy") for p in pol]
         s = subject_from_parts(pd.names, pd.f, pd.g, pd.q, pd.R, policy, poly("h"), poly("V"),
                                float(it.get("delta", 0.0)), pd.unsafe, texts, box, horizon,
-                               f"iterate {it.get('index', i)}")
+                               f"iterate {it.get('index', i)}", bounds={j: (lo, hi) for j, lo, hi in pd.bounded_inputs()})
         rep = falsify(s, n, seed)
         ces += [c.describe(pd.names) for c in rep.counterexamples]
         summ += [f"iterate {it.get('index', i)}: {line}" for line in rep.summary]

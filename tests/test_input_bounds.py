@@ -233,3 +233,22 @@ def test_example1_with_bounds(tmp_path: Path) -> None:
     sim = simulate_result(data, optimum=False, unconstrained=False)
     safe = [r for r in sim["runs"] if r["controller"] == "safe" and h.evaluate(np.array(r["x0"])) >= 0]
     assert safe and all(max(r["input_ratio"]) <= 1 + 1e-6 for r in safe)
+
+
+def test_falsifier_samples_the_bounds(scalar: tuple[Path, dict]) -> None:
+    """Sampling agrees with C7 on the certified result, and finds the violation of u = -3x on [-1, 1] (|u| = 3)."""
+    from safepi_cli.falsify import check_bounds, subject_from_parts
+    from safepi_cli.poly import Poly
+
+    path, data = scalar
+    rep = verify_result(data, result_path=path, falsify=200, final_only=True)
+    assert rep.ok and not rep.counterexamples
+    line = next(s for s in rep.falsification if "max u/bound" in s)
+    assert 0.9 <= float(line.rsplit("= ", 1)[1]) <= 1.0  # |u| reaches (nearly) 1 on the boundary of S
+    names = ("x",)
+    u = Poly(names, [[1]], [-3.0])
+    h = Poly(names, [[0], [2]], [1.0, -1.0])
+    s = subject_from_parts(names, [Poly(names, [[1]], [1.0])], [[Poly.constant(names, 1.0)]], None, np.eye(1), [u], h,
+                           None, 0.0, [], [], [(-1.0, 1.0)], 1.0, "claim", bounds={0: (-1.0, 1.0)})
+    ce, _ = check_bounds(s, np.linspace(-1, 1, 41)[:, None])
+    assert len(ce) == 1 and ce[0].cert == "C7" and abs(ce[0].value) == pytest.approx(3.0)

@@ -216,7 +216,7 @@ class C7InputBound(Certificate):
         j, side = int(rec.data["input"]), rec.data["side"]
         lo, hi = ctx.bounds[j]
         u = ctx.policy[j]
-        p = (u * -1 + hi) if side == "hi" else (u - lo)
+        p = (hi - u) if side == "hi" else (u - lo)
         if "s" in rec.multipliers:
             p = p - _mult(rec, "s", exact, ctx.names) * ctx.h
         return p

@@ -252,3 +252,24 @@ def test_falsifier_samples_the_bounds(scalar: tuple[Path, dict]) -> None:
                            None, 0.0, [], [], [(-1.0, 1.0)], 1.0, "claim", bounds={0: (-1.0, 1.0)})
     ce, _ = check_bounds(s, np.linspace(-1, 1, 41)[:, None])
     assert len(ce) == 1 and ce[0].cert == "C7" and abs(ce[0].value) == pytest.approx(3.0)
+
+
+def test_step_2_1_on_an_enlarged_set_reaches_past_0_7(tmp_path: Path) -> None:
+    """The improvement step of x' = x + u, |u| <= 1 from (V0 = 2.5 x^2, S0 = [-0.5, 0.5]): with the set scaled
+    before step 2.1 it certifies candidates (C4, C7) whose safe set contains [-0.7, 0.7] and lies in (-1, 1), with
+    |u| <= 1 there.  (The loop keeps iterate 0: every such candidate's certified int V exceeds int V0 = 5/3.)"""
+    from safepi_cli.synthesis import Synthesis
+
+    path = tmp_path / "scalar.yaml"
+    path.write_text(yaml.safe_dump(SCALAR))
+    syn = Synthesis(load_problem(path))
+    V0 = poly_from_json({"monomials": [[2]], "coefficients": [2.5]}, ("x",), "V")
+    h0 = poly_from_json({"monomials": [[0], [2]], "coefficients": [1.0, -4.0]}, ("x",), "h")
+    cands = syn.improve(V0, h0)
+    widest = max(cands, key=lambda c: _interval({"monomials": c[2].exps.tolist(), "coefficients": c[2].coefs.tolist()})[1])
+    u, h, recs = widest[0][0], widest[2], widest[4]
+    a, b = _interval({"monomials": h.exps.tolist(), "coefficients": h.coefs.tolist()})
+    assert -1 < a <= -0.7 and 0.7 <= b < 1
+    assert {r.name for r in recs} >= {"C4", "C7_0_lo", "C7_0_hi"}
+    xs = np.linspace(a, b, 2001)[:, None]
+    assert np.abs(u.evaluate(xs)).max() <= 1 + 1e-7

@@ -224,6 +224,9 @@ def test_example1_with_bounds(tmp_path: Path) -> None:
                options={**raw["options"], "max_iterations": 3})
     path, data = _solve(tmp_path, raw)
     assert data["status"] == "certified" and verify_result(data, result_path=path).ok
+    from safepi_cli.safe_set import safe_set_size
+
+    assert data["iterates"][0]["objective"]["safe_area"] < safe_set_size(cands[-1][0], P0)  # a smaller S(u0)
     names = ("x1", "x2")
     for it in data["iterates"]:
         S = X[poly_from_json(it["h"], names, "h").evaluate(X) >= 0]

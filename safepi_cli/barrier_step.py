@@ -262,11 +262,12 @@ class BarrierStep(StepContext):
             Z = Poly.zero(self.names)
             hs = self.h_step(F, Z, None, u_desc, u=u)
             if not hs.ok:
+                conds = "C4/C5/C6" + ("/C7 (input bounds)" if u is not None and self.P.input_bounds else "")
                 raise InfeasibleError(
                     f"no barrier certificate for {u_desc} at degree {self.deg.barrier}: neither a Lyapunov sublevel "
-                    f"set, nor a constant-Z seed, nor the global form (Z = 0) satisfies C4/C5/C6 (global form: "
+                    f"set, nor a constant-Z seed, nor the global form (Z = 0) satisfies {conds} (global form: "
                     f"{describe(hs)})",
-                    condition="C4/C5/C6",
+                    condition=conds.split(" ")[0],
                     suggestion=suggestion(hs, "degrees.barrier, or start from a more conservative policy"),
                 )
             notes.append("initial barrier from the global form (Z = 0: dh/dt >= 0 everywhere)")

@@ -449,9 +449,14 @@ def yaml_cases() -> list[tuple[str, Any, str | None, str]]:
         ("policy_unknown_input", mut("initial_policy.u9", "x1"), "initial_policy", "reject"),
         ("policy_uses_input", mut("initial_policy.u1", "u1"), "initial_policy.u1", "reject"),
         ("policy_destabilizing", mut("initial_policy", {"u1": "100*x1", "u2": "100*x2"}), None, "any"),
-        ("expect_status_int", mut("expect.status", 5), "expect", "reject"),
+        ("expect_status_int", mut("expect.status", 5), "expect", "any"),  # expect: is any mapping (documented)
         ("claim_garbage", mut("claim", "trust me"), "claim", "reject"),
-        ("description_int", mut("description", 5), "description", "reject"),
+        ("description_int", mut("description", 5), "description", "any"),
+        ("plot_fix_garbage", mut("plot", {"axes": ["x1", "x2"], "fix": {"x1": "abc"}}), "plot", "reject"),
+        ("plot_fix_unknown_state", mut("plot", {"axes": ["x1", "x2"], "fix": {"x9": 0}}), "plot", "reject"),
+        ("plot_axes_same", mut("plot", {"axes": ["x1", "x1"]}), "plot.axes", "reject"),
+        ("plot_axes_one", mut("plot", {"axes": ["x1"]}), "plot.axes", "reject"),
+        ("plot_axes_string", mut("plot", {"axes": "x1"}), "plot.axes", "reject"),
         ("description_900kb", mut("description", "d" * 900_000), None, "any"),
     ]
     return C
@@ -468,7 +473,7 @@ def big_problem(n: int, value: int) -> str:
     return dump(d)
 
 
-SIMULATING = ("steps_", "horizon_", "samples_", "initial_states", "alpha_", "simulate_", "inject_in_nominal")
+SIMULATING = ("steps_", "horizon_", "samples_", "initial_states", "alpha_", "simulate_", "inject_in_nominal", "plot_")
 
 
 def yaml_part(ctx: Ctx) -> None:

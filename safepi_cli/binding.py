@@ -106,6 +106,10 @@ def check_source(data: dict[str, Any], result_path: Path | None = None,
                                      f"from (sha256 {got[:12]}... != stored {str(sha)[:12]}...): edited since, "
                                      "or the wrong file"))
             return out
+        if stored.get("source") not in (None, "") and stored.get("source") != raw.decode("utf-8", "replace"):
+            out.checks.append(_check("source", "", "the YAML text stored in the result is not the problem file's "
+                                     f"({path}), though the sha256 is: the stored source was edited"))
+            return out
         try:
             prob = load_problem(path)
         except InputError as exc:
@@ -153,6 +157,16 @@ def check_fields(data: dict[str, Any], last_ok: bool) -> list[CertCheck]:
 
     its = data["iterates"]
     out = []
+    bad_index = [i for i, it in enumerate(its) if not isinstance(it, dict) or it.get("index") != i]
+    out.append(_check("indices", "iterates are numbered 0, 1, 2, ... in order",
+                      f"iterates[{bad_index[0]}] has index {its[bad_index[0]].get('index') if isinstance(its[bad_index[0]], dict) else None!r}"
+                      if bad_index else ""))
+    bad_z = []
+    for it in its:
+        c4 = [c for c in it.get("certificates", []) if isinstance(c, dict) and c.get("id") == "C4"]
+        if c4 and it.get("Z") != (c4[0].get("data") or {}).get("Z"):
+            bad_z.append(f"iterate {it.get('index')}: 'Z' is not the Z of its C4 certificate")
+    out.append(_check("Z", "each iterate's Z is the one its C4 certificate proves with", "; ".join(bad_z[:3])))
     if data.get("final") != final_of(its):
         out.append(_check("final", "", "'final' is not a copy of the last iterate (policy, V, barrier, delta): it "
                           "was edited, and what it holds is not certified"))

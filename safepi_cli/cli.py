@@ -242,16 +242,17 @@ def plot(
     out: Path = typer.Option(None, "--out", help="directory for the PNGs (default: the result's directory)"),  # noqa: B008
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no tables"),
 ) -> None:
-    """Draw the figures of a result (simulating it first, and storing that, when it holds no simulation)."""
+    """Draw the figures of a result (simulating it first, and storing that, when it holds no simulation).
+
+    The result is verified first (binding, fields, final iterate); one that does not verify is refused (exit 1).
+    """
 
     def body() -> int:
-        from .errors import InputError
-        from .result import final_of, read_result
+        from .result import read_result
+        from .verify import require_verified
 
         data = read_result(result)
-        if data.get("final") != final_of(data.get("iterates") or []):
-            raise InputError(f"{result}: 'final' is not a copy of the last iterate: the file was edited "
-                             "(run `safepi verify` on it)")
+        require_verified(data, result)  # never simulate or draw a forged policy
         _simulate_and_plot(result, data, _console(quiet), out_dir=out)
         return 0
 

@@ -36,3 +36,7 @@ class OutputError(SafepiError):
     """A result or figure could not be written (exit code 2): the message names the path."""
 
     exit_code = 2
+
+
+class NotVerified(SafepiError):
+    """A result file does not verify, so a command that would use it refuses (exit code 1)."""

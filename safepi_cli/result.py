@@ -24,6 +24,8 @@ from .spec import Problem
 from .synthesis import Iterate, SynthesisResult
 
 SCHEMA = "safepi.result/1"
+#: no polynomial or Gram basis safepi writes has a larger exponent (a bound that keeps int64 arithmetic exact)
+MAX_EXPONENT = 1000
 
 
 def poly_to_json(p: Poly | None) -> dict[str, Any] | None:
@@ -41,6 +43,8 @@ def poly_from_json(d: Any, names: tuple[str, ...], where: str) -> Poly:
         c = np.array(coefs, dtype=float)
     except (TypeError, ValueError):
         raise InputError(f"{where}: malformed monomials/coefficients") from None
+    if exps.size and exps.max() > MAX_EXPONENT:
+        raise InputError(f"{where}: an exponent above {MAX_EXPONENT}")
     if exps.shape[0] != c.shape[0] or (exps.size and exps.min() < 0) or not np.all(np.isfinite(c)):
         raise InputError(f"{where}: monomials and coefficients do not match")
     return Poly(names, exps, c)

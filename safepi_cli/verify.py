@@ -29,7 +29,7 @@ import numpy as np
 from .certificate import KINDS, CertRecord, Context, closed_loop_context, exact_matrix
 from .errors import InputError
 from .poly import Poly
-from .result import ProblemData, poly_from_json, problem_data
+from .result import MAX_EXPONENT, ProblemData, poly_from_json, problem_data
 from .sos import GramRecord, gram_poly
 
 EXACT_LIMIT = 250  # Gram blocks up to this size are checked in exact rational arithmetic
@@ -250,8 +250,8 @@ def prove_gram(p: Poly | None, basis: np.ndarray, gram: Any, tier: str = "exact"
 def _gram_json(d: dict[str, Any], names: tuple[str, ...], where: str) -> GramRecord:
     try:
         basis = np.array(d["basis"], dtype=np.int64).reshape(-1, len(names))
-        if basis.size and basis.min() < 0:
-            raise ValueError("negative exponent")
+        if basis.size and (basis.min() < 0 or basis.max() > MAX_EXPONENT):
+            raise ValueError("exponent out of range")
         gram = np.array(d["gram"], dtype=float).reshape(basis.shape[0], basis.shape[0])
     except (KeyError, TypeError, ValueError):
         raise InputError(f"{where}: malformed basis/gram") from None
@@ -289,9 +289,15 @@ def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | N
         policy=policy, bounds={j: (Fraction(lo), Fraction(hi)) for j, lo, hi in pd.bounded_inputs()},
     )
     out = []
+    seen: set[str] = set()
     for k, c in enumerate(it.get("certificates", [])):
         rec = _record(c, names, f"{where}.certificates[{k}]")
+        rec.claim = proven_claim(rec, pd)  # what the check proves, in the verifier's words: never the file's
         kind = KINDS.get(rec.kind)
+        if rec.name in seen:
+            out.append(CertCheck(idx, rec.kind, rec.name, rec.claim, "failed", 0.0, "a second certificate of that name"))
+            continue
+        seen.add(rec.name)
         if kind is None:
             out.append(CertCheck(idx, rec.kind, rec.name, rec.claim, "failed", 0.0, "unknown certificate kind"))
             continue
@@ -329,6 +335,40 @@ def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | N
     return out
 
 
+def proven_claim(rec: CertRecord, pd: ProblemData) -> str:
+    """What a certificate of this kind proves when its check passes, written from its kind and data only."""
+    d = rec.data
+
+    def num(key: str) -> str:
+        v = d.get(key, 0.0)
+        return f"{float(v):g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else "?"
+
+    on = "on {h >= 0}"
+    if rec.kind == "C1":
+        return f"V is positive definite: V >= eps_V |x|^2 (eps_V = {num('eps_V')})"
+    if rec.kind == "C2":
+        where = on if "sigma_P" in rec.multipliers else "in R^n"
+        return f"dV/dt <= -q - u'Ru + delta {where} (delta = {num('delta')})"
+    if rec.kind == "C3":
+        return "V <= V_prev" + (f" {on}" if "sigma_M" in rec.multipliers else "")
+    if rec.kind == "C4":
+        return "{h >= 0} is forward invariant under the policy"
+    if rec.kind == "C5":
+        j = d.get("set")
+        txt = pd.unsafe_text[j] if isinstance(j, int) and not isinstance(j, bool) and 0 <= j < len(pd.unsafe_text) else "?"
+        return f"h <= -eps_h = -{num('eps_h')} on unsafe set {j + 1 if isinstance(j, int) else j} ({txt})"
+    if rec.kind == "C6":
+        return "the initial set lies in {h >= 0}"
+    if rec.kind == "C7":
+        bounds = {j: (lo, hi) for j, lo, hi in pd.bounded_inputs()}
+        j, side = d.get("input"), d.get("side")
+        if isinstance(j, int) and j in bounds and side in ("lo", "hi"):
+            u = pd.inputs[j]
+            return f"{u}(x) <= {bounds[j][1]:g} {on}" if side == "hi" else f"{u}(x) >= {bounds[j][0]:g} {on}"
+        return "input bound (malformed)"
+    return f"unknown certificate kind {rec.kind!r}"
+
+
 def _rational(x: Any, where: str) -> Fraction:
     """A stored number as an exact rational; non-finite or non-numeric values are a malformed file."""
     if isinstance(x, bool) or not isinstance(x, (int, float)) or (isinstance(x, float) and not math.isfinite(x)):
@@ -338,6 +378,8 @@ def _rational(x: Any, where: str) -> Fraction:
 
 def _claim_shape(rec: CertRecord, local: Context, pd: ProblemData, ctx: Context) -> str:
     """Why a certificate cannot prove what its kind claims, whatever its Gram matrix ('' when fine)."""
+    if rec.kind in ("C1", "C2", "C3", "C4", "C6") and rec.name != rec.kind:
+        return f"a {rec.kind} certificate must be named {rec.kind}, not {rec.name!r}"
     if rec.kind == "C1":
         if not local.eps_V > 0:
             return f"eps_V = {float(local.eps_V):g} is not positive: C1 would not prove V positive definite"
@@ -515,10 +557,10 @@ def check_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | No
         checks = verify_iterate(pd, it, prev, tier)
     except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
         raise InputError(f"result file: malformed iterate: {type(exc).__name__}: {exc}") from None
-    names = {c.name for c in checks}
+    present = {(c.id, c.name) for c in checks}  # a required certificate counts only with its own kind
     idx = int(it.get("index", -1))
     for need in required_certificates(pd, it):
-        if need not in names:
+        if (need.split("_")[0], need) not in present:
             checks.append(CertCheck(idx, need.split("_")[0], need, "", "failed", 0.0,
                                     f"certificate {need} is missing from the iterate"))
     return checks
@@ -563,6 +605,7 @@ def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "e
                          Path(problem_path) if problem_path else None)
     rep.checks += bound.checks
     rep.notes += bound.notes
+    unbound = any(not c.ok for c in bound.checks)
     if not its:
         rep.notes.append("the result holds no certified iterate: nothing is proven")
     chosen = range(len(its))
@@ -574,7 +617,10 @@ def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "e
     for i in chosen:
         checks = check_iterate(pd, its[i], its[i - 1] if i > 0 else None, tier)
         rep.checks += checks
-        rep.statements += statements(pd, its[i], checks, pd.unsafe_text)
+        said = statements(pd, its[i], checks, pd.unsafe_text)
+        if unbound:  # proven for the stored problem, which is not the YAML's: nothing here is a claim about it
+            said = [s if "NOT proven" in s else f"NOT proven (the problem section is not the YAML's): {s}" for s in said]
+        rep.statements += said
         last_ok = all(c.ok for c in checks)
     rep.checks += check_fields(data, bool(its) and last_ok)
     if falsify > 0 and its:
@@ -582,4 +628,19 @@ def verify_result(data: dict[str, Any], final_only: bool = False, tier: str = "e
         rep.counterexamples += ces
         rep.falsification += summ
     rep.seconds = time.perf_counter() - t0
+    return rep
+
+
+def require_verified(data: dict[str, Any], result_path: str | Path | None = None) -> Report:
+    """Verify a result's binding, fields and final iterate; raise :class:`NotVerified` naming the first failure.
+
+    For commands that use a result (plot, simulate) and must not act on a forged one.
+    """
+    from .errors import NotVerified
+
+    rep = verify_result(data, final_only=True, result_path=result_path)
+    if not rep.ok:
+        bad = next((c for c in rep.checks if not c.ok), None)
+        why = f"{bad.name}: {bad.detail}" if bad is not None else "; ".join(rep.notes) or "nothing is proven"
+        raise NotVerified(f"{result_path or 'result'}: the result does not verify ({why}); run `safepi verify` on it")
     return rep

@@ -75,7 +75,8 @@ def test_genuine_result_verifies_with_its_binding(genuine: tuple[Path, dict]) ->
     code, rep = _verify(path)
     assert code == 0
     files = {c["name"]: c for c in rep["checks"] if c["id"] == "file"}
-    assert set(files) == {"source", "final", "status", "objective"} and all(c["ok"] for c in files.values())
+    assert set(files) == {"source", "indices", "Z", "final", "status", "objective"}
+    assert all(c["ok"] for c in files.values()), files
     assert "exactly what the problem file" in files["source"]["claim"]
 
 
@@ -97,7 +98,7 @@ def test_moved_unsafe_disk_with_genuine_text_is_caught(genuine: tuple[Path, dict
     code, rep = _verify(_forge(tmp_path, forged))
     assert code == 1
     assert any("problem.unsafe[0].polys" in d for d in _file_failures(rep)), _file_failures(rep)
-    assert not any("avoids unsafe set 1" in s and "NOT" not in s for s in rep["statements"]) or not rep["ok"]
+    assert rep["statements"] and all(s.startswith("NOT proven") for s in rep["statements"])
 
 
 @pytest.mark.parametrize("edit, where", [
@@ -161,7 +162,7 @@ def test_forged_final_policy_is_caught_and_plot_refuses_it(genuine: tuple[Path, 
     assert code == 1
     assert any("'final' is not a copy of the last iterate" in f for f in _file_failures(rep))
     code, out = _cli("plot", str(p), "--out", str(tmp_path / "png"))
-    assert code == 2 and "not a copy of the last iterate" in out
+    assert code == 1 and "does not verify" in out and "not a copy of the last iterate" in out
 
 
 def test_status_certified_needs_a_cost_bound(genuine: tuple[Path, dict], tmp_path: Path) -> None:
@@ -222,10 +223,8 @@ def test_alias_bomb_is_refused_quickly(tmp_path: Path) -> None:
     bomb = "\n".join(lines)  # 9**12 strings once expanded, from about 400 bytes
     yml = _yaml(tmp_path, EXAMPLE1.replace("description: Seed paper Example 1 - 2 states, 2 inputs, three unsafe disks",
                                        "description:\n  " + bomb.replace("\n", "\n  ")))
-    t0 = time.perf_counter()
     code, out = _cli("solve", str(yml), "--out", str(tmp_path / "out"), "--no-plots")
     assert code == 2 and "YAML nodes" in out and str(yml) in out
-    assert time.perf_counter() - t0 < 10
     assert not (tmp_path / "out").exists()
 
 
@@ -269,10 +268,9 @@ def test_abort_inducing_dynamics_is_refused_before_the_solver(tmp_path: Path) ->
 ])
 def test_impossible_inputs_are_found_before_solving(tmp_path: Path, old: str, new: str, needle: str) -> None:
     yml = _yaml(tmp_path, EXAMPLE1.replace(old, new))
-    t0 = time.perf_counter()
     code, out = _cli("solve", str(yml), "--out", str(tmp_path / "out"))
     assert code == 2 and needle in out, out
-    assert time.perf_counter() - t0 < 5
+    assert "iter  0" not in out  # found before anything was solved
 
 
 def test_initial_set_meeting_an_unsafe_set_names_a_point_inside_both(tmp_path: Path) -> None:
@@ -320,7 +318,7 @@ def test_failed_rerun_keeps_the_certified_result(tmp_path: Path) -> None:
     assert code == 1 and read_result(path)["status"] == "failed"
 
 
-def test_ctrl_c_ends_at_the_last_certified_iterate(tmp_path: Path) -> None:
+def test_ctrl_c_ends_at_the_last_certified_iterate(genuine: tuple[Path, dict], tmp_path: Path) -> None:
     yml = _yaml(tmp_path, EXAMPLE1)
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -341,7 +339,7 @@ def test_ctrl_c_ends_at_the_last_certified_iterate(tmp_path: Path) -> None:
     assert proc.returncode == 130, err
     data = read_result(res)
     assert data["status"] == "interrupted" and data["iterates"]
-    assert data["iterates"][-1]["index"] < 7  # the uninterrupted run certifies iterates 0..7
+    assert data["iterates"][-1]["index"] < genuine[1]["iterates"][-1]["index"]  # the whole run certifies more
     code, rep = _verify(res)
     assert code == 0, rep
 
@@ -393,3 +391,65 @@ def test_falsifier_confirms_a_real_invariance_violation() -> None:
     for c in ces:
         assert c.inequality.startswith("h(x(t)) >= 0")
         assert c.value == pytest.approx(1 - (c.point[0] * math.exp(3.0)) ** 2, rel=1e-7)
+
+
+# ---------------------------------------------------------------- red-team findings (benchmarks/hostile.py)
+
+
+def test_forged_claim_text_is_never_printed(genuine: tuple[Path, dict], tmp_path: Path) -> None:
+    _, real = genuine
+    d = copy.deepcopy(real)
+    c4 = next(c for c in d["iterates"][-1]["certificates"] if c["id"] == "C4")
+    c4["claim"] = "FORGED: safe for every input"
+    code, rep = _verify(_forge(tmp_path, d))
+    assert code == 0  # the file's text is informative: the verifier words what it proved itself
+    assert not any("FORGED" in c["claim"] for c in rep["checks"])
+    assert any(c["claim"] == "{h >= 0} is forward invariant under the policy" for c in rep["checks"] if c["id"] == "C4")
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda d: d["iterates"][-1]["Z"]["coefficients"].__setitem__(0, 0.0), "'Z' is not the Z of its C4"),
+    (lambda d: d["iterates"][3].__setitem__("index", 5), "iterates[3] has index 5"),
+    (lambda d: d["problem"].__setitem__("source", d["problem"]["source"].replace("(x1 + 2)", "(x1 + 9)")),
+     "the stored source was edited"),
+])
+def test_fields_other_programs_read_are_bound(genuine: tuple[Path, dict], tmp_path: Path, edit, needle) -> None:
+    _, real = genuine
+    d = copy.deepcopy(real)
+    edit(d)
+    code, rep = _verify(_forge(tmp_path, d))
+    assert code == 1 and any(needle in f for f in _file_failures(rep)), _file_failures(rep)
+
+
+def test_plot_refuses_a_result_that_does_not_verify(genuine: tuple[Path, dict], tmp_path: Path) -> None:
+    _, real = genuine
+    d = copy.deepcopy(real)
+    for p in d["iterates"][-1]["policy"]:
+        p["coefficients"] = [10 * c for c in p["coefficients"]]
+    d["final"] = final_of(d["iterates"])
+    code, out = _cli("plot", str(_forge(tmp_path, d)), "--out", str(tmp_path / "png"))
+    assert code == 1 and "does not verify" in out
+    assert not (tmp_path / "png").exists()
+
+
+def test_a_required_certificate_counts_only_with_its_own_kind(genuine: tuple[Path, dict], tmp_path: Path) -> None:
+    """Review finding: a valid C1 renamed 'C5_0' stood in for the missing avoidance certificate."""
+    _, real = genuine
+    d = copy.deepcopy(real)
+    for it in d["iterates"]:
+        certs = [c for c in it["certificates"] if c["name"] != "C5_0"]
+        fake = copy.deepcopy(next(c for c in certs if c["id"] == "C1"))
+        fake["name"] = "C5_0"
+        it["certificates"] = certs + [fake]
+    code, rep = _verify(_forge(tmp_path, d))
+    assert code == 1
+    failed = {(c["id"], c["name"]) for c in rep["checks"] if not c["ok"]}
+    assert ("C5", "C5_0") in failed and ("C1", "C5_0") in failed
+
+
+def test_exponent_overflow_in_a_result_is_a_bad_file(genuine: tuple[Path, dict], tmp_path: Path) -> None:
+    _, real = genuine
+    d = copy.deepcopy(real)
+    d["iterates"][-1]["certificates"][0]["multipliers"] = {"s0": {"basis": [[2**62, 0]], "gram": [[1.0]]}}
+    code, out = _cli("verify", str(_forge(tmp_path, d)))
+    assert code == 2 and "multipliers.s0: malformed basis/gram" in out

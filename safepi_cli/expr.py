@@ -10,6 +10,8 @@ import ast
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 from .errors import ParseError
 from .poly import Poly
 
@@ -112,7 +114,11 @@ class _Builder:
                 stack.append((node, True))
                 stack.extend((k, False) for k in kids)
                 continue
-            done[id(node)] = self._combine(node, [done.pop(id(k)) for k in kids])
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                val = self._combine(node, [done.pop(id(k)) for k in kids])
+            if not np.all(np.isfinite(val.coefs.astype(float))):
+                raise self.fail(node, "a coefficient overflows a float")
+            done[id(node)] = val
         return done[id(root)]
 
     def _children(self, node: ast.AST) -> list[ast.AST]:

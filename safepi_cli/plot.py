@@ -246,8 +246,10 @@ def _value_levels(model: ResultModel, sim: dict[str, Any] | None, Vv: np.ndarray
     for r in _runs(sim, "safe") + _runs(sim, "autonomous"):
         if r.get("V_x0") is not None:
             vals.append(float(r["V_x0"]))
-    if not vals:
+    if not vals and np.isfinite(Vv).any():
         vals = list(np.quantile(Vv[np.isfinite(Vv)], [0.05, 0.15, 0.3, 0.5]))
+    if not vals or not np.isfinite(Vv).any():
+        return np.zeros(0)
     levels = np.unique(np.round(np.array(vals), 6))
     levels = levels[(levels > Vv.min()) & (levels < Vv.max())]
     if len(levels) == 1:

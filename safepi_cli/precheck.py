@@ -48,6 +48,9 @@ def largest_gram_block(problem: Problem) -> tuple[int, str, int]:
                                                               "C6 (containment)")):
         for S in sets:
             degs[label] = max(degs.get(label, 0), d.barrier, _deg(list(S.polys)))
+    if d.multiplier is not None:  # an explicit multiplier degree: its own block and its product with h or a set
+        sets = [p for S in problem.unsafe for p in S.polys] + (list(problem.initial_set.polys) if problem.initial_set else [])
+        degs["an S-procedure multiplier"] = d.multiplier + max([d.barrier] + [p.degree() for p in sets])
     cond, top = max(degs.items(), key=lambda kv: (kv[1], kv[0]))
     return math.comb(n + top // 2, n), cond, top
 

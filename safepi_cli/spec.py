@@ -89,6 +89,10 @@ SIMULATE_BOUNDS: dict[str, tuple[float, float]] = {
     "horizon": (0.0, 1e4), "steps": (2, 100_000), "samples": (1, 1000), "alpha": (0.0, 1e6),
 }
 MAX_INITIAL_STATES = 1000
+MAX_COORDINATE = 1e6  # |domain bounds| and |initial states|: beyond it floating-point sampling is meaningless
+MAX_SETS = 64  # unsafe sets
+MAX_INEQUALITIES = 16  # per set (the S-procedure also uses their pairwise products)
+MAX_SIMULATION_POINTS = 1_000_000  # steps x initial states (each controller integrates that many outputs)
 
 
 @dataclass(frozen=True)
@@ -323,6 +327,8 @@ def parse_problem(
     unsafe_raw = data.get("unsafe", []) or []
     if not isinstance(unsafe_raw, list):
         raise P.err("unsafe", "must be a list of sets (an inequality or a list of inequalities each)")
+    if len(unsafe_raw) > MAX_SETS:
+        raise P.err("unsafe", f"{len(unsafe_raw)} sets: at most {MAX_SETS} (a documented limit)")
     unsafe = [P.semiset(item, states, f"unsafe[{j}]") for j, item in enumerate(unsafe_raw)]
     init = data.get("initial_set")
     initial_set = P.semiset(init, states, "initial_set") if init is not None else None
@@ -358,9 +364,24 @@ def parse_problem(
     if not isinstance(plot, dict):
         raise P.err("plot", "must be a mapping {axes: [xi, xj], fix: {...}}")
     P.keys(plot, "plot", PLOT_KEYS)
-    for a in plot.get("axes", []) or []:
-        if a not in states:
-            raise P.err("plot.axes", f"{a!r} is not a state")
+    axes = plot.get("axes")
+    if axes is not None:
+        if not isinstance(axes, list) or not all(isinstance(a, str) for a in axes):
+            raise P.err("plot.axes", "must be a list of two state names")
+        for a in axes:
+            if a not in states:
+                raise P.err("plot.axes", f"{a!r} is not a state")
+        if len(axes) != min(2, n) or len(set(axes)) != len(axes):
+            raise P.err("plot.axes", f"must name {min(2, n)} distinct states")
+    fix = plot.get("fix")
+    if fix is not None:
+        if not isinstance(fix, dict):
+            raise P.err("plot.fix", "must map states to numbers")
+        for k, v in fix.items():
+            if k not in states:
+                raise P.err(f"plot.fix.{k}", "not a state")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise P.err(f"plot.fix.{k}", f"must be a finite number, got {v!r}")
     expect = data.get("expect", {}) or {}
     if not isinstance(expect, dict):
         raise P.err("expect", "must be a mapping")
@@ -445,6 +466,8 @@ class _Ctx:
         items = item if isinstance(item, list) else [item]
         if not items:
             raise self.err(path, "empty set description")
+        if len(items) > MAX_INEQUALITIES:
+            raise self.err(path, f"{len(items)} inequalities: at most {MAX_INEQUALITIES} per set (a documented limit)")
         polys, texts = [], []
         for k, t in enumerate(items):
             sub = f"{path}[{k}]" if isinstance(item, list) else path
@@ -476,6 +499,8 @@ class _Ctx:
             raise self.err("domain", f"must be [[lo, hi], ...] with {n} rows, got shape {arr.shape}")
         if not np.all(np.isfinite(arr)) or np.any(arr[:, 0] >= arr[:, 1]):
             raise self.err("domain", "each row needs finite lo < hi")
+        if np.abs(arr).max() > MAX_COORDINATE:
+            raise self.err("domain", f"bounds must lie within +-{MAX_COORDINATE:g} (a documented limit)")
         return [(float(a), float(b)) for a, b in arr]
 
     def input_bounds(self, v: Any, inputs: list[str]) -> dict[str, tuple[float, float]]:
@@ -584,7 +609,12 @@ class _Ctx:
                 raise self.err("simulate.initial_states", "must be a list of points") from None
             if arr.ndim != 2 or arr.shape[1] != n:
                 raise self.err("simulate.initial_states", f"each point needs {n} coordinates")
-            if arr.shape[0] > MAX_INITIAL_STATES or not np.all(np.isfinite(arr)):
-                raise self.err("simulate.initial_states", f"at most {MAX_INITIAL_STATES} points of finite numbers")
+            if arr.shape[0] > MAX_INITIAL_STATES or not np.all(np.isfinite(arr)) or np.abs(arr).max(initial=0) > MAX_COORDINATE:
+                raise self.err("simulate.initial_states", f"at most {MAX_INITIAL_STATES} points with coordinates "
+                                                          f"within +-{MAX_COORDINATE:g}")
+        starts = len(out["initial_states"]) if "initial_states" in out else int(d.get("samples", 6))
+        if int(d.get("steps", 400)) * starts > MAX_SIMULATION_POINTS:
+            raise self.err("simulate", f"steps x initial states = {int(d.get('steps', 400)) * starts}: at most "
+                                       f"{MAX_SIMULATION_POINTS} (a documented limit)")
             out["initial_states"] = arr.tolist()
         return out

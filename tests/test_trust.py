@@ -241,6 +241,14 @@ def test_duplicate_keys_are_an_input_error(tmp_path: Path) -> None:
     ("simulate: {horizon: 20,", "simulate: {steps: 100000000, horizon: 20,", "simulate.steps"),
     ("name: example1", "name: '..'", "name"),
     ("name: example1", "name: a/b", "name"),
+    ("domain: [[-1, 1], [-1, 1]]", "domain: [[-1.0e+308, 1.0e+308], [-1, 1]]", "domain"),
+    ("initial_states: [[1, 1],", "initial_states: [[1.0e+300, 1.0e+300], [1, 1],", "simulate.initial_states"),
+    ("simulate: {horizon: 20, initial_states: [[1, 1], [-1, -1], [1, -1], [-1, 1]]}",
+     "simulate: {steps: 100000, samples: 1000}", "simulate"),
+    ("  x1: x2 + 0.6*x2**2 + 0.4*u1", "  x1: x2 + x1/1e-320 + 0.4*u1", "dynamics.x1"),
+    ("unsafe:\n", "plot: {axes: [x1, x1]}\nunsafe:\n", "plot.axes"),
+    ("unsafe:\n", "plot: {fix: {x9: 0}}\nunsafe:\n", "plot.fix.x9"),
+    ("unsafe:\n", "unsafe:\n" + "  - (x1 - 5)**2 + x2**2 <= 0.1\n" * 65, "unsafe"),
 ])
 def test_out_of_bounds_values_are_input_errors(tmp_path: Path, old: str, new: str, field: str) -> None:
     assert old in EXAMPLE1

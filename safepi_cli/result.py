@@ -148,6 +148,8 @@ def problem_to_json(P: Problem, result_dir: str | Path | None = None) -> dict[st
         "unsafe": [semiset(S) for S in P.unsafe],
         "initial_set": semiset(P.initial_set),
         "initial_policy": None if P.initial_policy is None else [poly_to_json(p) for p in P.initial_policy],
+        **({"initial_policy_mode": P.initial_policy_mode}
+           if P.initial_policy_mode in ("auto", "auto-if-needed") else {}),
         "domain": [list(b) for b in P.domain],
         "degrees": {k: getattr(P.degrees, k) for k in ("value", "barrier", "safe_input", "multiplier")},
         "simulate": P.simulate,
@@ -192,7 +194,8 @@ def result_to_json(P: Problem, res: SynthesisResult, encoded: list[dict[str, Any
         "schema": SCHEMA,
         "safepi_version": __version__,
         "problem": problem_to_json(P, result_dir),
-        "settings": {**opts, "initial_policy_source": res.initial_policy_source},
+        "settings": {**opts, "initial_policy_source": res.initial_policy_source,
+                     **({"initial_policy": res.initial_policy_info} if res.initial_policy_info else {})},
         "status": res.status,
         "message": res.message,
         "notes": list(res.notes),

@@ -27,7 +27,10 @@ _DOCS = {
     "cost": "Running cost q(x) + u'Ru (required when there are inputs).",
     "unsafe": "Unsafe sets: each an inequality or a list of inequalities (their intersection).",
     "initial_set": "A set (inequality or list) that the safe set must contain.",
-    "initial_policy": "u^0(x) per input, with u^0(0) = 0; omitted: LQR of the linearization.",
+    "initial_policy": ("u^0(x) per input, with u^0(0) = 0, and optionally `mode: auto-if-needed` (replace it by a "
+                       "policy synthesized by SOS when it cannot be certified); or `auto` (synthesize u^0 by SOS, "
+                       "starting from LQR); omitted or `auto-if-needed`: LQR of the linearization, then SOS if LQR "
+                       "cannot be certified."),
     "domain": "The box Omega, [[lo, hi], ...] one row per state (default [-1, 1] each).",
     "degrees": "Polynomial degrees of V, h, u_safe and the multipliers.",
     "options": "Algorithm settings (README, section Problem files).",
@@ -132,7 +135,8 @@ def problem_schema() -> dict[str, Any]:
         "cost": _closed({"q": _expr(), "R": {"anyOf": [number, matrix]}}, spec.COST_KEYS),
         "unsafe": {"anyOf": [{"type": "array", "items": _set()}, {"type": "null"}]},
         "initial_set": {"anyOf": [_set(), {"type": "null"}]},
-        "initial_policy": {"type": ["object", "null"], "additionalProperties": _expr()},
+        "initial_policy": {"anyOf": [{"enum": list(spec.POLICY_MODES)},
+                                     {"type": "object", "additionalProperties": _expr()}, {"type": "null"}]},
         "domain": {"anyOf": [{"type": "array", "minItems": 1, "items": {"type": "array", "items": number,
                                                                        "minItems": 2, "maxItems": 2}},
                              {"type": "null"}]},

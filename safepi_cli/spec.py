@@ -74,6 +74,7 @@ DEGREE_MINIMA = {"value": 2, "barrier": 1}
 COST_KEYS = {"q", "R"}
 PLOT_KEYS = {"axes", "fix"}
 CLAIM_KEYS = {"policy", "barrier", "value"}
+POLICY_MODES = ("auto", "auto-if-needed")  # initial_policy as a word: synthesize u0 by SOS (after LQR for the latter)
 SIMULATE_KEYS = {"horizon", "initial_states", "samples", "alpha", "steps", "nominal"}
 NAME_PATTERN = _FILE_NAME.pattern
 IDENTIFIER_PATTERN = _NAME.pattern
@@ -122,6 +123,7 @@ class Problem:
     unsafe: list[SemiSet]
     initial_set: SemiSet | None
     initial_policy: list[Poly] | None
+    initial_policy_mode: str  # default (absent: LQR, then SOS) | given | auto | auto-if-needed
     domain: list[tuple[float, float]]
     degrees: Degrees
     options: Options
@@ -323,11 +325,25 @@ def parse_problem(
 
     policy = None
     pol = data.get("initial_policy")
+    mode = "default"
+    if isinstance(pol, str):
+        if pol not in POLICY_MODES:
+            raise P.err("initial_policy", f"must map each input to an expression, or be one of {', '.join(POLICY_MODES)}")
+        if m == 0:
+            raise P.err("initial_policy", "the problem has no inputs")
+        mode, pol = pol, None
     if pol is not None:
         if m == 0:
             raise P.err("initial_policy", "the problem has no inputs")
         if not isinstance(pol, dict):
             raise P.err("initial_policy", "must map each input to an expression")
+        pol = dict(pol)
+        mode = "given"
+        if "mode" in pol and "mode" not in inputs:
+            mode = pol.pop("mode")
+            if mode not in ("given", "auto-if-needed"):
+                raise P.err("initial_policy.mode", "must be 'given' or 'auto-if-needed' (replace the policy by a "
+                            "synthesized one when it cannot be certified)")
         for k in pol:
             if k not in inputs:
                 raise P.err(f"initial_policy.{k}", "not a declared input")
@@ -367,7 +383,7 @@ def parse_problem(
     return Problem(
         name=name, description=str(desc), states=tuple(states), inputs=tuple(inputs), f=f, g=g,
         dynamics_text={s: str(dyn[s]) for s in states}, q=q, R=R, unsafe=unsafe, initial_set=initial_set,
-        initial_policy=policy, domain=domain, degrees=degrees, options=options, simulate=simulate,
+        initial_policy=policy, initial_policy_mode=mode, domain=domain, degrees=degrees, options=options, simulate=simulate,
         plot=plot, expect=expect, claim=claim, path=where, raw=data,
     )
 

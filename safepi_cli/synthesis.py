@@ -21,6 +21,7 @@ from .errors import InfeasibleError
 from .evaluation_step import EvaluationStep
 from .formulation import _Builder, _sq_norm, _Step, describe, robust, suggestion  # noqa: F401 - re-exported
 from .improvement_step import ImprovementStep
+from .initial_policy import InitialPolicyStep
 from .poly import Poly, linear_part
 from .safe_set import quadratic_part, safe_set_measure, safe_set_size, view_box  # noqa: F401 - re-exported
 from .spec import Problem
@@ -59,13 +60,14 @@ class SynthesisResult:
     initial_policy_source: str = "given"
     failure: InfeasibleError | None = None
     stats: dict[str, float] = field(default_factory=dict)  # all SOS programs: count and seconds
+    initial_policy_info: dict[str, Any] | None = None  # how a synthesized u0 was found (method, region)
 
     @property
     def final(self) -> Iterate | None:
         return self.iterates[-1] if self.iterates else None
 
 
-class Synthesis(ImprovementStep, EvaluationStep):
+class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
     """Runs Algorithm 1 for one problem: the loop; each step lives in its own module."""
 
     def __init__(self, problem: Problem, progress: Progress | None = None) -> None:
@@ -86,30 +88,20 @@ class Synthesis(ImprovementStep, EvaluationStep):
         if self.P.m == 0:
             return self._autonomous()
         u0, source = self.P.initial_policy, "given"
-        if u0 is None:
+        mode = self.P.initial_policy_mode
+        failure: InfeasibleError | None = None
+        if u0 is None and mode != "auto":
             u0, source = lqr_policy(self.P), "lqr"
             self._notes.append("no initial_policy given: started from the LQR policy of the linearization")
-        eig = np.linalg.eigvals(linear_part(self.P.closed_loop(u0)))
-        if eig.real.max() >= 0:
-            exc = InfeasibleError(
-                "the initial policy does not stabilize the linearization at the origin (closed-loop eigenvalues "
-                + ", ".join(f"{complex(e).real:.3g}{complex(e).imag:+.3g}j" if abs(e.imag) > 1e-12 else f"{e.real:.3g}"
-                            for e in eig) + "): C2 cannot hold near the origin with delta = 0; safepi needs a "
-                "stabilizing initial policy",
-                condition="C2", suggestion="give a stabilizing initial_policy, or omit it to start from LQR")
-            return self._result("failed", str(exc), source, exc)
-        failure = self._certify_initial(u0)
-        if failure is not None and self.trivial and self.o.localize:
-            # no unsafe set, and global C2 fails: certify the value on a compact invariant set instead
-            self.trivial = False
-            local = self._certify_initial(u0, local=True)
-            if local is None:
-                self._notes.append(
-                    f"global C2 failed ({_short(failure)}): the value is certified on a compact invariant sublevel set "
-                    "{h >= 0} instead (DESIGN.md section 2); every cost bound holds on that set only")
-            else:
-                self.trivial = True
-            failure = local if local is None else failure
+        if u0 is not None:
+            failure = self._step0(u0)
+            if failure is not None and (source == "lqr" or mode == "auto-if-needed"):
+                what = "the LQR policy of the linearization" if source == "lqr" else "the given initial policy"
+                self._notes.append(f"{what} cannot be certified ({_short(failure)}): replaced by an initial "
+                                   "policy synthesized by SOS (initial_policy: auto)")
+                failure, source = self._auto_initial(), "sos"
+        else:
+            failure, source = self._auto_initial(), "sos"
         if failure is not None:
             return self._result("failed", str(failure), source, failure)
         message = f"stopped at max_iterations = {self.o.max_iterations}"
@@ -130,13 +122,67 @@ class Synthesis(ImprovementStep, EvaluationStep):
                                 "no cost bound", source)
         return self._result("certified", message, source)
 
+    def _step0(self, u0: list[Poly]) -> InfeasibleError | None:
+        """Step 0 for a given (or LQR) policy: stability of the linearization, then B(u0) and E(u0, h0)."""
+        eig = np.linalg.eigvals(linear_part(self.P.closed_loop(u0)))
+        if eig.real.max() >= 0:
+            return InfeasibleError(
+                "the initial policy does not stabilize the linearization at the origin (closed-loop eigenvalues "
+                + ", ".join(f"{complex(e).real:.3g}{complex(e).imag:+.3g}j" if abs(e.imag) > 1e-12 else f"{e.real:.3g}"
+                            for e in eig) + "): C2 cannot hold near the origin with delta = 0; safepi needs a "
+                "stabilizing initial policy",
+                condition="C2", suggestion="give a stabilizing initial_policy, omit it to start from LQR, or set "
+                "initial_policy.mode: auto-if-needed")
+        failure = self._certify_initial(u0)
+        if failure is not None and self.trivial and self.o.localize:
+            # no unsafe set, and global C2 fails: certify the value on a compact invariant set instead
+            self.trivial = False
+            local = self._certify_initial(u0, local=True)
+            if local is None:
+                self._notes.append(
+                    f"global C2 failed ({_short(failure)}): the value is certified on a compact invariant sublevel set "
+                    "{h >= 0} instead (DESIGN.md section 2); every cost bound holds on that set only")
+                return None
+            self.trivial = True
+        return failure
+
+    def _auto_initial(self) -> InfeasibleError | None:
+        """Synthesize u0 by SOS (initial_policy.py), then certify it by step 0 from the region it was found on."""
+        t0 = time.perf_counter()
+        try:
+            u_lqr, P_lqr = lqr(self.P)
+            ip = self.synthesize_initial(u_lqr, P_lqr)
+        except InfeasibleError as exc:
+            return exc
+        F = self.P.closed_loop(ip.policy)
+        region = f"{{h >= 0}}, h = {ip.h.to_string(4)}"
+        size = safe_set_size(ip.h, self.P)
+        self.initial_policy_info = {"method": ip.method, "rounds": ip.rounds, "region": str(ip.h),
+                                    "region_size": size, "seconds": round(time.perf_counter() - t0, 3)}
+        note = (f"initial policy synthesized by SOS ({ip.method}, {ip.rounds} round(s)): u0 = "
+                f"[{', '.join(str(u) for u in ip.policy)}], certified decrease region {region}"
+                + (f" (size {size:.4g})" if size is not None else ""))
+        self._notes.append(note)
+        was_trivial = self.trivial
+        self.trivial = False  # the region found is the set on which u0 is certified
+        cands = self.seeded_barriers(ip.h, F)
+        if not cands:
+            self.trivial = was_trivial
+            return InfeasibleError("the synthesized initial policy's region could not be certified (C4/C5/C6)",
+                                   condition="C4/C5/C6", suggestion="raise degrees.barrier or degrees.safe_input")
+        failure = self._certify_initial(ip.policy, bcands=cands, note=note)
+        if failure is not None:
+            self.trivial = was_trivial
+        return failure
+
     def _result(self, status: str, message: str, source: str, failure: InfeasibleError | None = None) -> SynthesisResult:
         fin = self._iterates[-1] if self._iterates else None
         if fin is not None and self.P.unsafe and fin.h.degree() != self.deg.barrier:
             # never a different degree silently
             message += (f"; the certified barrier has degree {fin.h.degree()}, not the requested degrees.barrier = "
                         f"{self.deg.barrier} (no certificate of that degree was found)")
-        return SynthesisResult(self._iterates, status, message, self._notes, source, failure)
+        return SynthesisResult(self._iterates, status, message, self._notes, source, failure,
+                               initial_policy_info=getattr(self, "initial_policy_info", None))
 
     def _emit(self, it: Iterate) -> bool:
         """Keep an iterate if ``accept`` does (it is then reported as progress)."""
@@ -172,14 +218,18 @@ class Synthesis(ImprovementStep, EvaluationStep):
                               suggestion="raise degrees.barrier")
         return self._result("failed", str(exc), "none", exc)
 
-    def _certify_initial(self, u0: list[Poly], local: bool = False) -> InfeasibleError | None:
+    def _certify_initial(self, u0: list[Poly], local: bool = False,
+                         bcands: list[tuple[Poly, Poly, list[CertRecord]]] | None = None,
+                         note: str = "") -> InfeasibleError | None:
         """Step 0: barrier B(u0), then evaluation E(u0, h0) on the largest set where delta = 0 works.
 
         ``local``: no unsafe set, but C2 is localized to compact invariant sublevel sets (largest first).
         """
         t0 = time.perf_counter()
         try:
-            if self.trivial:
+            if bcands is not None:
+                bn = [note] if note else []
+            elif self.trivial:
                 bcands, bn = [(self.trivial_h(), Poly.zero(self.names), [])], ["no unsafe sets: h = 1, C2/C4 global"]
             elif local:
                 bcands = self.local_sets(self.P.closed_loop(u0), "u0")
@@ -288,6 +338,11 @@ def _short(exc: InfeasibleError) -> str:
 
 def lqr_policy(problem: Problem) -> list[Poly]:
     """LQR of the linearization at the origin (q's quadratic part as the state weight)."""
+    return lqr(problem)[0]
+
+
+def lqr(problem: Problem) -> tuple[list[Poly], np.ndarray]:
+    """LQR of the linearization: the policy -K x and the Riccati solution P (x'Px is its Lyapunov function)."""
     from scipy.linalg import solve_continuous_are
 
     n, m = problem.n, problem.m
@@ -303,4 +358,4 @@ def lqr_policy(problem: Problem) -> list[Poly]:
                               condition="initial policy") from None
     K = np.linalg.solve(problem.R, Bm.T @ Pr)
     names = problem.states
-    return [Poly(names, np.eye(n, dtype=np.int64), -K[j]) for j in range(m)]
+    return [Poly(names, np.eye(n, dtype=np.int64), -K[j]) for j in range(m)], 0.5 * (Pr + Pr.T)

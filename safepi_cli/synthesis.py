@@ -155,12 +155,15 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
         except InfeasibleError as exc:
             return exc
         F = self.P.closed_loop(ip.policy)
-        region = f"{{h >= 0}}, h = {ip.h.to_string(4)}"
+        hx, ux = _in_x(ip.h, self.P), [_in_x(u, self.P) for u in ip.policy]
+        region = f"{{h >= 0}}, h = {hx.to_string(4)}"
         size = safe_set_size(ip.h, self.P)
-        self.initial_policy_info = {"method": ip.method, "rounds": ip.rounds, "region": str(ip.h),
+        if size is not None and self.P.state_scale is not None:
+            size *= float(np.prod(self.P.state_scale))  # the measure in the problem's own states
+        self.initial_policy_info = {"method": ip.method, "rounds": ip.rounds, "region": hx.to_string(),
                                     "region_size": size, "seconds": round(time.perf_counter() - t0, 3)}
         note = (f"initial policy synthesized by SOS ({ip.method}, {ip.rounds} round(s)): u0 = "
-                f"[{', '.join(str(u) for u in ip.policy)}], certified decrease region {region}"
+                f"[{', '.join(u.to_string(4) for u in ux)}], certified decrease region {region}"
                 + (f" (size {size:.4g})" if size is not None else ""))
         self._notes.append(note)
         was_trivial = self.trivial
@@ -329,6 +332,14 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             f"iteration {i}: policy evaluation failed even with delta > 0 ({cause}); "
             f"kept the {len(self._iterates)} certified iterate(s)",
             condition="C2", suggestion=suggestion(last, "degrees.value"))
+
+
+def _in_x(p: Poly, problem: Problem) -> Poly:
+    """A polynomial of the (possibly scaled, z = x / d) states written in the problem's own states."""
+    d = problem.state_scale
+    if d is None:
+        return p
+    return Poly(p.names, p.exps, p.coefs / np.prod(np.asarray(d, dtype=float)[None, :] ** p.exps, axis=1))
 
 
 def _short(exc: InfeasibleError) -> str:

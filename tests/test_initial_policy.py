@@ -103,11 +103,14 @@ def test_no_policy_of_the_degree_exists_for_the_initial_set(tmp_path: Path) -> N
 
 @pytest.mark.slow
 def test_printed_example1_policy_is_replaced_and_reaches_the_same_value(tmp_path: Path) -> None:
-    """The printed Example 1 policy (u = +K0 x: the sign as printed) is unstable; auto-if-needed replaces it and
-    the iteration ends within 1 % of the run from the corrected policy (problems/example1.yaml)."""
+    """Example 1 as printed (input columns and policy, DESIGN.md 7): its closed loop is unstable (-3.31, +7.28);
+    auto-if-needed replaces the policy. The printed input columns are the corrected ones with u1 and u2 swapped
+    and R = 0.05 I is symmetric under the swap, so the optimal value is the same: the iteration ends within 1 %
+    of the run from the corrected policy (problems/example1.yaml)."""
     base = yaml.safe_load((ROOT / "problems" / "example1.yaml").read_text())
     d = json.loads(json.dumps(base))
     d["name"] = "example1_printed"
+    d["dynamics"] = {"x1": "x2 + 0.6*x2**2 + 0.4*u2", "x2": "-x1 + x2 + x1**2*x2 + 0.6*u1 + 0.4*u2"}
     d["initial_policy"] = {"u1": "8.316*x1 + 11.295*x2", "u2": "-8.2*x1 - 1.331*x2", "mode": "auto-if-needed"}
     p = tmp_path / "printed.yaml"
     p.write_text(yaml.safe_dump(d))
@@ -116,6 +119,7 @@ def test_printed_example1_policy_is_replaced_and_reaches_the_same_value(tmp_path
     assert printed.result.initial_policy_source == "sos"
     notes = " ".join(printed.result.notes)
     assert "the given initial policy cannot be certified" in notes and "does not stabilize" in notes
+    assert "-3.31" in notes and "7.28" in notes
     assert "replaced by an initial policy synthesized by SOS" in notes
     data = json.loads(printed.path.read_text())
     assert data["problem"]["initial_policy_mode"] == "auto-if-needed"

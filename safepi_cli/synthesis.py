@@ -100,6 +100,9 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
                 self._notes.append(f"{what} cannot be certified ({_short(failure)}): replaced by an initial "
                                    "policy synthesized by SOS (initial_policy: auto)")
                 failure, source = self._auto_initial(), "sos"
+            elif failure is not None and "auto-if-needed" not in failure.suggestion:
+                failure.suggestion = ((failure.suggestion + "; ") if failure.suggestion else "") + (
+                    "or let safepi synthesize one by SOS: initial_policy mode: auto-if-needed (or initial_policy: auto)")
         else:
             failure, source = self._auto_initial(), "sos"
         if failure is not None:

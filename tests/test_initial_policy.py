@@ -46,10 +46,26 @@ def test_lqr_of_the_cubic_is_the_double_integrators_riccati() -> None:
 
 
 def test_lqr_cannot_be_certified_on_the_radius_3_disk(tmp_path: Path) -> None:
+    """Given as the policy, LQR fails as before, and the message points to auto-if-needed."""
     d = json.loads(json.dumps(CUBIC))
     d["initial_policy"] = {"u": "-x1 - 1.7320508075688772*x2"}
     out = solve(parse_problem(d, "cubic_lqr", "cubic_lqr"), tmp_path)
     assert out.result.status == "failed" and not out.result.iterates
+    assert "auto-if-needed" in out.result.failure.suggestion
+
+
+def test_default_tries_lqr_then_synthesizes(tmp_path: Path) -> None:
+    """No initial_policy: LQR first; it cannot be certified on the disk, so u0 is synthesized (iterate 0 only)."""
+    d = json.loads(json.dumps(CUBIC))
+    d["options"]["max_iterations"] = 0
+    prob = parse_problem(d, "cubic_default", "cubic_default")
+    assert prob.initial_policy_mode == "default" and "initial_policy_mode" not in problem_to_json(prob)
+    res = solve(prob, tmp_path).result
+    assert res.status == "certified" and res.initial_policy_source == "sos"
+    notes = " ".join(res.notes)
+    assert "the LQR policy of the linearization cannot be certified" in notes
+    assert "replaced by an initial policy synthesized by SOS" in notes
+    assert np.all(res.final.h.evaluate(_circle(3.0)) >= 0)
 
 
 def test_auto_certifies_a_region_holding_the_disk_and_improves(tmp_path: Path) -> None:
@@ -146,3 +162,16 @@ def test_initial_policy_words_and_mode_parse_and_encode(tmp_path: Path) -> None:
         d["initial_policy"] = bad
         with pytest.raises(InputError, match=field):
             parse_problem(d, "w", "w")
+
+
+def test_region_is_reported_in_the_problems_own_states() -> None:
+    """Solved in z = x / d, the region h(z) = 1 - z1^2 is h(x) = 1 - x1^2 / d1^2 (d = (2, 1))."""
+    import dataclasses
+
+    from safepi_cli.poly import Poly
+    from safepi_cli.synthesis import _in_x
+
+    prob = dataclasses.replace(parse_problem(CUBIC, "c", "c"), state_scale=(2.0, 1.0))
+    hz = Poly(("x1", "x2"), np.array([[0, 0], [2, 0], [0, 2]]), np.array([1.0, -1.0, -1.0]))
+    hx = _in_x(hz, prob)
+    assert hx.coefficient([2, 0]) == -0.25 and hx.coefficient([0, 2]) == -1.0 and hx.coefficient([0, 0]) == 1.0

@@ -3,14 +3,17 @@
 The region is a sublevel set ``S = {h >= 0}`` with ``h = 1 - W`` of a Lyapunov function W (W(0) = 0).
 Two convex steps alternate (the product ``sigma * h`` makes the joint problem bilinear):
 
-- u step (fix W): find u = u_lqr + u_safe (degree ``degrees.safe_input``) and an SOS multiplier sigma with
-  ``-dW/dx (f + g u) - eps |x|^2 - sigma h in Sigma`` (decrease on S), minimizing int_Omega ||u_safe||_R^2;
+- u step (fix W): find u = u_lqr + u_safe (u_safe of degree 2 .. ``degrees.safe_input``: the LQR's linear part,
+  locally optimal, is kept) and an SOS multiplier sigma with ``-dW/dx (f + g u) - eps |x|^2 - sigma h in Sigma``
+  (decrease on S), minimizing int_Omega ||u_safe||_R^2;
 - W step (fix u, sigma): find W with the same decrease, ``W - eps |x|^2 in Sigma``, C5 for h = 1 - W
   (every unsafe set outside S) and, once it is feasible, C6 (the initial set inside S); minimize int_Omega W.
 
-Decrease on S gives invariance of S (C4 with Z = sigma) for free: ``dh/dx F + sigma h = -dW/dx F - sigma h +
-... >= eps |x|^2``. This is the alternation of Jarvis-Wilson, Tan & Packard for region-of-attraction
-enlargement, with the policy as the second block of variables. Nothing here is a certificate: the pair found
+Decrease on S gives invariance of S for free: ``dh/dx F - sigma h = -dW/dx F - sigma h`` is SOS plus
+``eps |x|^2``, which is C4 with Z = -sigma (DESIGN.md 2: Z may be any polynomial). This is the alternation of
+Jarvis-Wilson, Tan & Packard for region-of-attraction enlargement, with the policy as the second block of
+variables; the decrease is the fallback form ``dW/dt <= -eps |x|^2`` (C2 with the running cost is quadratic in
+u, so it is left to step 0's evaluation). Nothing here is a certificate: the pair found
 is handed to step 0 of Algorithm 1, which certifies it (C4, C5, C6, then C1/C2) and verifies it exactly.
 """
 

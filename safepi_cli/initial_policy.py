@@ -69,7 +69,7 @@ class InitialPolicyStep(BarrierStep):
         return self.B.mdeg(top, W_deg)
 
     @robust
-    def u_step(self, W: Poly, u_ref: list[Poly]) -> _Step:
+    def u_step(self, W: Poly, u_ref: list[Poly], keep_linear: bool = True) -> _Step:
         """Fix W (region {W <= 1}); find u_safe and sigma with the decrease of W on the region."""
         P, B = self.P, self.B
         prog = B.program()
@@ -79,7 +79,7 @@ class InitialPolicyStep(BarrierStep):
         us_aff = []
         for j, lg in enumerate(self._lgW(W)):
             # the LQR's linear part is kept (locally optimal); the correction is of degree 2..d_u
-            lo = 2 if self.deg.safe_input >= 2 else 1
+            lo = 2 if keep_linear and self.deg.safe_input >= 2 else 1
             us = prog.new_poly(_mons(self.n, lo, self.deg.safe_input), f"u_safe_{j}")
             us_aff.append(us)
             if lg.nterms:
@@ -121,7 +121,13 @@ class InitialPolicyStep(BarrierStep):
         wv = prog.coef(W)
         prog.add_le(wv - 1e6)
         prog.add_le(-wv - 1e6)
-        prog.minimize(np.atleast_2d(self.moments(W.exps)) @ wv)
+        # enlarge the region toward the initial set: the mean of W over points of X0 (and, lightly, over Omega)
+        vol = float(np.prod([b - a for a, b in self.P.domain]))
+        weights = 0.01 * self.moments(W.exps) / vol
+        pts = self._initial_points()
+        if pts is not None and not contain:
+            weights = weights + np.prod(pts[:, None, :] ** W.exps[None, :, :], axis=2).mean(axis=0)
+        prog.minimize(np.atleast_2d(weights) @ wv)
         res = B.solve(prog)
         if not res.ok:
             return _Step(False, res.status, result=res)
@@ -155,6 +161,19 @@ class InitialPolicyStep(BarrierStep):
             Z = zs.values["Z"]
         return out
 
+    def _initial_points(self) -> np.ndarray | None:
+        """Seeded sample points of the initial set (inside a box 1.5 times the domain), or None."""
+        if self.P.initial_set is None:
+            return None
+        if not hasattr(self, "_x0_points"):
+            lo = np.array([a for a, _ in self.P.domain], dtype=float)
+            hi = np.array([b for _, b in self.P.domain], dtype=float)
+            mid, half = 0.5 * (lo + hi), 0.75 * (hi - lo)
+            x = np.random.default_rng(self.o.seed).uniform(mid - half, mid + half, size=(4000, self.n))
+            inside = np.all([np.asarray(p.evaluate(x), dtype=float) >= 0 for p in self.P.initial_set.polys], axis=0)
+            self._x0_points = x[inside] if inside.sum() >= 5 else None
+        return self._x0_points
+
     def start_levels(self, Wq: Poly) -> list[float]:
         """Levels c of the LQR Lyapunov function x'Px to start from: the smallest that holds X0, then halves."""
         top = None
@@ -180,45 +199,57 @@ class InitialPolicyStep(BarrierStep):
         return [top * 0.5 ** k for k in range(LEVELS)]
 
     def synthesize_initial(self, u_lqr: list[Poly], P_lqr: np.ndarray) -> InitialPolicy:
-        """The V-u alternation from LQR; raises InfeasibleError naming the condition that does not hold."""
+        """The V-u alternation from LQR; raises InfeasibleError naming the condition that does not hold.
+
+        First with the LQR's linear part kept (u_safe of degree >= 2), then with it free too.
+        """
         Wq = _quadratic(self.names, P_lqr)
+        why = ""
+        for keep in (True, False) if self.deg.safe_input >= 2 else (False,):
+            found, why = self._alternate(Wq, u_lqr, keep)
+            if found is not None:
+                if not keep:
+                    found.notes.append("the LQR's linear part was changed too")
+                return found
+        if why == "decrease":
+            raise InfeasibleError(
+                f"no initial policy of degree {self.deg.safe_input}: the decrease dW/dt <= -{EPS_DECREASE:g} |x|^2 "
+                "fails on every sublevel set of the LQR Lyapunov function tried", condition="initial policy (decrease)",
+                suggestion="raise degrees.safe_input, or give an initial_policy")
+        if self.P.initial_set is not None:
+            what, cond = "every unsafe set lies outside (C5) and the initial set inside (C6)", "C6"
+        else:
+            what, cond = "every unsafe set lies outside (C5)", "C5"
+        raise InfeasibleError(
+            f"no initial policy of degree {self.deg.safe_input} found: no region {{W <= 1}} on which dW/dt <= "
+            f"-{EPS_DECREASE:g} |x|^2 holds and {what}, after the V-u alternation from LQR ({ROUNDS} rounds, "
+            f"with the LQR's linear part kept and free{'; last step: ' + why if why else ''})",
+            condition=cond,
+            suggestion="raise degrees.safe_input or degrees.barrier, shrink the initial set, or give an initial_policy")
+
+    def _alternate(self, Wq: Poly, u_lqr: list[Poly], keep_linear: bool) -> tuple[InitialPolicy | None, str]:
+        """One V-u alternation: the policy found, or None and the step that failed."""
         u_step: _Step | None = None
-        W = None
         for c in self.start_levels(Wq):
-            W = Wq * (1.0 / c)
-            u_step = self.u_step(W, u_lqr)
+            u_step = self.u_step(Wq * (1.0 / c), u_lqr, keep_linear)
             if u_step.ok:
                 break
         if u_step is None or not u_step.ok:
-            raise InfeasibleError(
-                f"no initial policy of degree {self.deg.safe_input}: the decrease dW/dt <= -{EPS_DECREASE:g} |x|^2 "
-                "fails on every sublevel set of the LQR Lyapunov function tried (the linearization's LQR does not "
-                "extend to any of them)", condition="initial policy (decrease)",
-                suggestion="raise degrees.safe_input, or give an initial_policy")
+            return None, "decrease"
         u, sigma = u_step.values["u"], u_step.values["sigma"]
-        last_fail = ""
         for r in range(1, ROUNDS + 1):
             ws = self.w_step(u, sigma, contain=self.P.initial_set is not None)
             if ws.ok:
                 W = ws.values["W"]
-                return InitialPolicy(u, Poly.constant(self.names, 1.0) - W, W, rounds=r)
+                return InitialPolicy(u, Poly.constant(self.names, 1.0) - W, W, rounds=r), ""
             grow = self.w_step(u, sigma, contain=False)
             if not grow.ok:
-                last_fail = grow.status
-                break
-            W = grow.values["W"]
-            us = self.u_step(W, u_lqr)
+                return None, f"W step {grow.status}"
+            us = self.u_step(grow.values["W"], u_lqr, keep_linear)
             if not us.ok:
-                last_fail = us.status
-                break
+                return None, f"u step {us.status}"
             u, sigma = us.values["u"], us.values["sigma"]
-        what = ("contains the initial set (C6)" if self.P.initial_set is not None else "exists")
-        raise InfeasibleError(
-            f"no initial policy of degree {self.deg.safe_input} found: no region {{W <= 1}} on which dW/dt <= "
-            f"-{EPS_DECREASE:g} |x|^2 holds, every unsafe set lies outside (C5) and that {what}, after the V-u "
-            f"alternation from LQR ({ROUNDS} rounds{'; last step: ' + last_fail if last_fail else ''})",
-            condition="C6" if self.P.initial_set is not None else "C5",
-            suggestion="raise degrees.safe_input or degrees.barrier, shrink the initial set, or give an initial_policy")
+        return None, ""
 
 
 def _quadratic(names: tuple[str, ...], Pm: np.ndarray) -> Poly:

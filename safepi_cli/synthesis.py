@@ -163,12 +163,13 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
         size = safe_set_size(ip.h, self.P)
         if size is not None and self.P.state_scale is not None:
             size *= float(np.prod(self.P.state_scale))  # the measure in the problem's own states
-        self.initial_policy_info = {"method": ip.method, "rounds": ip.rounds, "region": hx.to_string(),
+        self.initial_policy_info = {"method": ip.method, "rounds": ip.rounds, "linear_part_kept": not ip.notes,
+                                    "region": hx.to_string(),
                                     "region_size": size, "seconds": round(time.perf_counter() - t0, 3)}
         note = (f"initial policy synthesized by SOS ({ip.method}, {ip.rounds} round(s)): u0 = "
                 f"[{', '.join(u.to_string(4) for u in ux)}]; region of decrease found: {region}"
                 + (f" (size {size:.4g})" if size is not None else "")
-                + "; iterate 0 certifies u0 (C1-C6, exactly) on its safe set")
+                + "".join(f"; {n}" for n in ip.notes) + "; iterate 0 certifies u0 (C1-C6, exactly) on its safe set")
         self._notes.append(note)
         was_trivial = self.trivial
         self.trivial = False  # the region found is the set on which u0 is certified

@@ -111,7 +111,7 @@ def test_no_policy_of_the_degree_exists_for_the_initial_set(tmp_path: Path) -> N
     r = CliRunner().invoke(app, ["solve", str(p), "--out", str(tmp_path), "--no-plots"])
     assert r.exit_code == 1
     text = " ".join(r.output.split())
-    assert "no initial policy of degree 3" in text and "contains the initial set (C6)" in text
+    assert "no initial policy of degree 3" in text and "the initial set inside (C6)" in text
     assert "condition C6" in text
     data = json.loads((tmp_path / "nopolicy" / "result.json").read_text())
     assert data["status"] == "failed" and data["iterates"] == []

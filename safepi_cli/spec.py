@@ -123,7 +123,6 @@ class Problem:
     unsafe: list[SemiSet]
     initial_set: SemiSet | None
     initial_policy: list[Poly] | None
-    initial_policy_mode: str  # default (absent: LQR, then SOS) | given | auto | auto-if-needed
     domain: list[tuple[float, float]]
     degrees: Degrees
     options: Options
@@ -136,6 +135,7 @@ class Problem:
     raw: dict[str, Any] = field(default_factory=dict)
     source: str = ""  # the YAML text the problem was parsed from ("" when built from a mapping)
     state_scale: tuple[float, ...] | None = None  # set by scaling: these states are z = x / d
+    initial_policy_mode: str = "default"  # default (absent: LQR, then SOS) | given | auto | auto-if-needed
 
     def c1_weights(self) -> tuple[float, ...] | None:
         """C1 is ``V - eps_V |x|^2`` in the original states: ``sum_i d_i^2 z_i^2`` in scaled ones."""

@@ -130,12 +130,12 @@ class Problem:
     plot: dict[str, Any] = field(default_factory=dict)
     expect: dict[str, Any] = field(default_factory=dict)
     claim: dict[str, Any] | None = None
+    initial_policy_mode: str = "default"  # default (absent: LQR, then SOS) | given | auto | auto-if-needed
     path: str = ""
     sha256: str = ""
     raw: dict[str, Any] = field(default_factory=dict)
     source: str = ""  # the YAML text the problem was parsed from ("" when built from a mapping)
     state_scale: tuple[float, ...] | None = None  # set by scaling: these states are z = x / d
-    initial_policy_mode: str = "default"  # default (absent: LQR, then SOS) | given | auto | auto-if-needed
 
     def c1_weights(self) -> tuple[float, ...] | None:
         """C1 is ``V - eps_V |x|^2`` in the original states: ``sum_i d_i^2 z_i^2`` in scaled ones."""
@@ -381,9 +381,9 @@ def parse_problem(
         P.keys(claim, "claim", CLAIM_KEYS)
     desc = data.get("description", "") or ""
     return Problem(
-        name=name, description=str(desc), states=tuple(states), inputs=tuple(inputs), f=f, g=g,
+        name=name, description=str(desc), states=tuple(states), inputs=tuple(inputs), f=f, g=g, initial_policy_mode=mode,
         dynamics_text={s: str(dyn[s]) for s in states}, q=q, R=R, unsafe=unsafe, initial_set=initial_set,
-        initial_policy=policy, initial_policy_mode=mode, domain=domain, degrees=degrees, options=options, simulate=simulate,
+        initial_policy=policy, domain=domain, degrees=degrees, options=options, simulate=simulate,
         plot=plot, expect=expect, claim=claim, path=where, raw=data,
     )
 

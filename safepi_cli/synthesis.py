@@ -95,7 +95,10 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             self._notes.append("no initial_policy given: started from the LQR policy of the linearization")
         if u0 is not None:
             failure = self._step0(u0)
-            if failure is not None and (source == "lqr" or mode == "auto-if-needed"):
+            if failure is not None and (source == "lqr" or mode == "auto-if-needed") and _bounded(self.P):
+                failure.suggestion = ((failure.suggestion + "; ") if failure.suggestion else "") + (
+                    "the SOS synthesis of an initial policy does not handle input_bounds yet: give a policy within them")
+            elif failure is not None and (source == "lqr" or mode == "auto-if-needed"):
                 what = "the LQR policy of the linearization" if source == "lqr" else "the given initial policy"
                 self._notes.append(f"{what} cannot be certified ({_short(failure)}): replaced by an initial "
                                    "policy synthesized by SOS (initial_policy: auto)")
@@ -152,6 +155,10 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
     def _auto_initial(self) -> InfeasibleError | None:
         """Synthesize u0 by SOS (initial_policy.py), then certify it by step 0 from the region it was found on."""
         t0 = time.perf_counter()
+        if _bounded(self.P):
+            return InfeasibleError("initial_policy: auto cannot be used with input_bounds yet (the SOS synthesis of u0 "
+                                   "does not impose C7)", condition="C7",
+                                   suggestion="give an initial_policy that respects the input bounds")
         try:
             u_lqr, P_lqr = lqr(self.P)
             ip = self.synthesize_initial(u_lqr, P_lqr)
@@ -337,6 +344,11 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             f"iteration {i}: policy evaluation failed even with delta > 0 ({cause}); "
             f"kept the {len(self._iterates)} certified iterate(s)",
             condition="C2", suggestion=suggestion(last, "degrees.value"))
+
+
+def _bounded(problem: Problem) -> bool:
+    """Whether the problem limits its inputs (``input_bounds``, certificate C7)."""
+    return bool(getattr(problem, "input_bounds", None))
 
 
 def _in_x(p: Poly, problem: Problem) -> Poly:

@@ -74,6 +74,7 @@ DEGREE_MINIMA = {"value": 2, "barrier": 1}
 COST_KEYS = {"q", "R"}
 PLOT_KEYS = {"axes", "fix"}
 CLAIM_KEYS = {"policy", "barrier", "value"}
+POLICY_MODES = ("auto", "auto-if-needed")  # initial_policy as a word: synthesize u0 by SOS (after LQR for the latter)
 SIMULATE_KEYS = {"horizon", "initial_states", "samples", "alpha", "steps", "nominal"}
 NAME_PATTERN = _FILE_NAME.pattern
 IDENTIFIER_PATTERN = _NAME.pattern
@@ -133,6 +134,7 @@ class Problem:
     plot: dict[str, Any] = field(default_factory=dict)
     expect: dict[str, Any] = field(default_factory=dict)
     claim: dict[str, Any] | None = None
+    initial_policy_mode: str = "default"  # default (absent: LQR, then SOS) | given | auto | auto-if-needed
     path: str = ""
     sha256: str = ""
     raw: dict[str, Any] = field(default_factory=dict)
@@ -335,11 +337,25 @@ def parse_problem(
 
     policy = None
     pol = data.get("initial_policy")
+    mode = "default"
+    if isinstance(pol, str):
+        if pol not in POLICY_MODES:
+            raise P.err("initial_policy", f"must map each input to an expression, or be one of {', '.join(POLICY_MODES)}")
+        if m == 0:
+            raise P.err("initial_policy", "the problem has no inputs")
+        mode, pol = pol, None
     if pol is not None:
         if m == 0:
             raise P.err("initial_policy", "the problem has no inputs")
         if not isinstance(pol, dict):
             raise P.err("initial_policy", "must map each input to an expression")
+        pol = dict(pol)
+        mode = "given"
+        if "mode" in pol and "mode" not in inputs:
+            mode = pol.pop("mode")
+            if mode not in ("given", "auto-if-needed"):
+                raise P.err("initial_policy.mode", "must be 'given' or 'auto-if-needed' (replace the policy by a "
+                            "synthesized one when it cannot be certified)")
         for k in pol:
             if k not in inputs:
                 raise P.err(f"initial_policy.{k}", "not a declared input")
@@ -393,7 +409,7 @@ def parse_problem(
     bounds = P.input_bounds(data.get("input_bounds"), inputs)
     desc = data.get("description", "") or ""
     return Problem(
-        name=name, description=str(desc), states=tuple(states), inputs=tuple(inputs), f=f, g=g,
+        name=name, description=str(desc), states=tuple(states), inputs=tuple(inputs), f=f, g=g, initial_policy_mode=mode,
         dynamics_text={s: str(dyn[s]) for s in states}, q=q, R=R, unsafe=unsafe, initial_set=initial_set,
         initial_policy=policy, domain=domain, degrees=degrees, options=options, simulate=simulate,
         plot=plot, expect=expect, claim=claim, path=where, raw=data, input_bounds=bounds,

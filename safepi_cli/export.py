@@ -320,16 +320,6 @@ def export(result: str | Path, to: str, out_dir: str | Path | None = None, itera
 
 
 def _write_atomic(path: Path, content: bytes) -> None:
-    import os
-    import tempfile
+    from .result import write_bytes_atomic
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(content)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_bytes_atomic(path, content)

@@ -331,8 +331,9 @@ def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
             why = st.result.message if st.result is not None and st.result.message else "the solver's certificate"
             return _Step(False, "infeasible", result=st.result, cause="infeasible",
                          detail=f"infeasible also without margins ({why})")
+        nearly = " (nearly infeasible: not a certificate of infeasibility)" if st.status == "infeasible_inaccurate" else ""
         return _Step(False, st.status, result=st.result, cause="numerical",
-                     detail=f"with margins: {first.status}; without: {st.status}")
+                     detail=f"with margins: {first.status}; without: {st.status}{nearly}")
 
     @functools.wraps(step)
     def wrapper(self: StepContext, *args: Any, **kwargs: Any) -> _Step:

@@ -124,7 +124,7 @@ def _check_writable(directory: Path) -> None:
         raise OutputError(f"{directory}: cannot write the result there: {exc.strerror or exc}") from None
 
 
-def _protected(path: Path) -> dict[str, Any] | None:
+def protected_result(path: Path) -> dict[str, Any] | None:
     """The result at ``path`` when it holds certified iterates (a run must not replace it with less)."""
     from .result import read_result
 
@@ -150,7 +150,7 @@ def solve(problem: Problem, out_dir: str | Path, progress: Progress | None = Non
     check_problem(problem)
     final_path = Path(out_dir) / problem.name / "result.json"
     _check_writable(final_path.parent)
-    old = None if force else _protected(final_path)
+    old = None if force else protected_result(final_path)
     path = final_path.with_name("result.new.json") if old is not None else final_path
     scaling = Scaling.for_problem(problem)
     solved = problem if scaling.identity else scaling.problem_to_z(problem)

@@ -251,13 +251,17 @@ def final_of(iterates: list[dict[str, Any]]) -> dict[str, Any] | None:
 
 def write_json_atomic(path: str | Path, data: Any) -> None:
     """Write JSON to a temporary file in the same directory, then rename it into place."""
+    write_bytes_atomic(path, (json.dumps(data, indent=1, allow_nan=False) + "\n").encode("utf-8"))
+
+
+def write_bytes_atomic(path: str | Path, content: bytes) -> None:
+    """Write bytes to a temporary file in the same directory, then rename it into place (never half a file)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=1, allow_nan=False)
-            fh.write("\n")
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(content)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

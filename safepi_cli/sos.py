@@ -32,6 +32,7 @@ STATUSES = (
     "optimal",
     "optimal_inaccurate",
     "infeasible",
+    "infeasible_inaccurate",  # the solver found the program nearly infeasible: not a certificate
     "unbounded",
     "numerical_error",
     "iteration_limit",
@@ -42,7 +43,7 @@ _CVXPY_STATUS = {
     "optimal": "optimal",
     "optimal_inaccurate": "optimal_inaccurate",
     "infeasible": "infeasible",
-    "infeasible_inaccurate": "infeasible",
+    "infeasible_inaccurate": "infeasible_inaccurate",
     "unbounded": "unbounded",
     "unbounded_inaccurate": "unbounded",
     "user_limit": "iteration_limit",
@@ -686,7 +687,7 @@ class SOSProgram:
             res.reduction = {**red.removed, "rounds": red.rounds, "fixed": sum(len(v) for v in red.fixed.values())}
             res.faces = [self._face_text(b, idx, v) for b, idx, v in red.faces]
             if red.infeasible:
-                res.status, res.message = "infeasible", f"proved by the reduction: {red.infeasible}"
+                res.status, res.message = "infeasible", f"by the facial reduction (its LP certificate, in floating point): {red.infeasible}"
                 res.compile_time = time.perf_counter() - t1
                 return res
         data = self._conic()
@@ -784,7 +785,7 @@ _CLARABEL_STATUS = {
     "Solved": "optimal",
     "AlmostSolved": "optimal_inaccurate",
     "PrimalInfeasible": "infeasible",
-    "AlmostPrimalInfeasible": "infeasible",
+    "AlmostPrimalInfeasible": "infeasible_inaccurate",
     "DualInfeasible": "unbounded",
     "AlmostDualInfeasible": "unbounded",
     "MaxIterations": "iteration_limit",

@@ -280,32 +280,18 @@ def store_document(directory: str | Path, text: str, status: str | None, force: 
     ``no_cost_bound``) unless it ends certified or with the same status, or ``force``; otherwise it is written
     beside it as ``result.new.json``. ``status``: the new document's status.
     """
-    import os
-    import tempfile
+    from .pipeline import protected_result
+    from .result import write_bytes_atomic
 
     target = Path(directory) / "result.json"
     note = ""
-    if not force and target.exists():
-        try:
-            old = json.loads(target.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            old = None
-        protected = (isinstance(old, dict) and old.get("status") in ("certified", "no_cost_bound")
-                     and old.get("iterates"))
-        if protected and status not in ("certified", old.get("status")):
+    old = None if force else protected_result(target)
+    if old is not None:
+        if status not in ("certified", old.get("status")):
             target = target.with_name("result.new.json")
             note = (f"kept the earlier {old.get('status')} result {target.with_name('result.json')} (this run ended "
                     f"{status}); this run's result is {target}; use --force to overwrite")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_bytes_atomic(target, text.encode("utf-8"))
     return target, note
 
 

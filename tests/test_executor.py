@@ -174,8 +174,9 @@ def test_batch_on_a_dask_cluster_equals_the_local_run(tmp_path: Path) -> None:
 def test_a_failed_rerun_never_replaces_a_certified_result(tmp_path: Path) -> None:
     from safepi_cli.task import store_document
 
-    good = json.dumps({"status": "certified", "iterates": [{"index": 0}]})
-    bad = json.dumps({"status": "failed", "iterates": []})
+    head = {"schema": "safepi.result/1", "problem": {}}
+    good = json.dumps({**head, "status": "certified", "iterates": [{"index": 0}]})
+    bad = json.dumps({**head, "status": "failed", "iterates": []})
     assert store_document(tmp_path, good, "certified") == (tmp_path / "result.json", "")
     path, note = store_document(tmp_path, bad, "failed")
     assert path == tmp_path / "result.new.json" and "kept the earlier certified result" in note

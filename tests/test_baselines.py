@@ -127,9 +127,10 @@ def test_filtered_lqr_avoids_the_obstacle_that_lqr_crosses(obstacle: tuple[dict[
     fine = copy.deepcopy(data)
     fine["problem"]["simulate"]["steps"] = 4000
     sim2 = simulate_result(fine, optimum=False, unconstrained=False)
-    for r in sim2["runs"]:
-        if r["controller"] == "lqr_cbf":
-            assert h.evaluate(np.array(r["x"])).min() >= -1e-7 and not r["entered_unsafe"]
+    fine_runs = [r for r in sim2["runs"] if r["controller"] == "lqr_cbf"]
+    assert len(fine_runs) == len(sim2["initial_states"])
+    for r in fine_runs:
+        assert h.evaluate(np.array(r["x"])).min() >= -1e-7 and not r["entered_unsafe"]
 
 
 def test_printed_ratio_is_the_ratio_of_the_stored_costs(obstacle: tuple[dict[str, Any], dict[str, Any]]) -> None:

@@ -166,31 +166,6 @@ class Filter:
     feasible: Any  # 1 where the QP is feasible (b != 0 or a + b u_nom >= 0), else 0
 
 
-def input_bounds(problem_section: dict[str, Any], inputs: tuple[str, ...]) -> np.ndarray | None:
-    """The problem's ``input_bounds`` as an (m, 2) array (+-inf where unbounded), None when there are none.
-
-    Accepted encodings (issue 12's problem field, as the result file may store it): a mapping
-    ``{input: [lo, hi]}`` or a list of ``[lo, hi]`` (or null) per input.
-    """
-    raw = problem_section.get("input_bounds")
-    if not raw:
-        return None
-    B = np.tile([-np.inf, np.inf], (len(inputs), 1))
-    try:
-        items = raw.items() if isinstance(raw, dict) else zip(inputs, raw, strict=True)
-        for u, lohi in items:
-            if u not in inputs:
-                raise InputError(f"problem.input_bounds: {u!r} is not an input")
-            if lohi is not None:
-                lo, hi = (float(v) if v is not None else s for v, s in zip(lohi, (-np.inf, np.inf), strict=True))
-                if not lo < hi:
-                    raise InputError(f"problem.input_bounds.{u}: need lo < hi")
-                B[inputs.index(u)] = (lo, hi)
-    except (TypeError, ValueError):
-        raise InputError("problem.input_bounds: expected {input: [lo, hi]} or a list of [lo, hi]") from None
-    return B if np.isfinite(B).any() else None
-
-
 def saturate(u: Any, bounds: np.ndarray | None) -> Any:
     """``clip(u, lo, hi)`` as a CasADi expression (u itself without bounds): what an actuator applies."""
     import casadi as ca

@@ -135,29 +135,6 @@ def identifier(name: str) -> str:
     return s
 
 
-def _input_bounds(P: dict[str, Any], inputs: tuple[str, ...]) -> list[tuple[float, float]] | None:
-    """``problem.input_bounds`` as ``{u: [lo, hi]}`` (missing inputs unbounded), when the result has it."""
-    raw = P.get("input_bounds")
-    if not raw:
-        return None
-    if isinstance(raw, list) and len(raw) == len(inputs):
-        raw = dict(zip(inputs, raw, strict=True))
-    if not isinstance(raw, dict) or set(raw) - set(inputs):
-        raise InputError("problem.input_bounds: expected a mapping {input: [lo, hi]} over the inputs")
-    out = []
-    for u in inputs:
-        b = raw.get(u)
-        try:
-            lo, hi = (-np.inf, np.inf) if b is None else (float(b[0]), float(b[1]))
-        except (TypeError, ValueError, IndexError, KeyError):
-            raise InputError(f"problem.input_bounds.{u}: expected [lo, hi]") from None
-        if not (np.isnan(lo) or np.isnan(hi)) and lo <= 0 <= hi:
-            out.append((lo, hi))
-        else:
-            raise InputError(f"problem.input_bounds.{u}: need lo <= 0 <= hi, got [{lo}, {hi}]")
-    return out
-
-
 def load_controller(path: str | Path, iterate: int | None = None, verify: bool = True) -> Controller:
     """Read a result file, verify it exactly, and pick the final (or the ``iterate``-th) iterate.
 
@@ -236,7 +213,7 @@ def load_controller(path: str | Path, iterate: int | None = None, verify: bool =
         name=identifier(str(P.get("name") or p.parent.name or "problem")), states=names, inputs=pd.inputs, V=V,
         h=h if h is not None else Poly.constant(names, 1.0), Z=Z if Z is not None else Poly.zero(names),
         policy=policy, f=pd.f, g=pd.g, R=pd.R, iterate=idx, delta=float(it.get("delta", 0.0)), verified=verify,
-        has_unsafe=bool(pd.unsafe), statements=statements, provenance=prov, input_bounds=_input_bounds(P, pd.inputs),
+        has_unsafe=bool(pd.unsafe), statements=statements, provenance=prov, input_bounds=None if pd.bounds_array() is None else [tuple(r) for r in pd.bounds_array().tolist()],
     )
 
 

@@ -70,6 +70,12 @@ class ProblemData:
         """``(j, lo_j, hi_j)`` of every bounded input, in input order (certificate C7)."""
         return [(j, *self.input_bounds[u]) for j, u in enumerate(self.inputs) if u in self.input_bounds]
 
+    def bounds_array(self) -> np.ndarray | None:
+        """The input bounds as an (m, 2) array, +-inf where an input is unbounded; None when none is bounded."""
+        if not self.input_bounds:
+            return None
+        return np.array([self.input_bounds.get(u, (-np.inf, np.inf)) for u in self.inputs], dtype=float)
+
     @property
     def n(self) -> int:
         return len(self.names)

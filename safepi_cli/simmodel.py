@@ -7,7 +7,6 @@ from typing import Any
 
 import numpy as np
 
-from .baselines import input_bounds
 from .errors import InputError, SafepiError
 from .poly import Poly
 from .result import poly_from_json, problem_data
@@ -138,5 +137,5 @@ def model_from_result(data: dict[str, Any]) -> ResultModel:
         simulate=dict(P.get("simulate") or {}), plot=dict(P.get("plot") or {}),
         seed=int(settings.get("seed", 0) or 0), iterates=list(iterates),
         Z0=opt_poly(it0.get("Z"), "iterates[0].Z"), Z=opt_poly(it_fin.get("Z"), f"iterates[{fin_index}].Z"),
-        problem=P, settings=dict(settings), bounds=input_bounds(P, inputs),
+        problem=P, settings=dict(settings), bounds=pd.bounds_array(),
     )

@@ -159,14 +159,16 @@ def test_bad_bounds_exit_2(tmp_path: Path, bounds, needle: str) -> None:
 
 
 def test_bounds_round_trip_through_the_result(scalar: tuple[Path, dict]) -> None:
-    """The result stores {input: [lo, hi]}, which the baselines and the exporters read back."""
-    from safepi_cli.baselines import input_bounds
-    from safepi_cli.export import _input_bounds
+    """The result stores {input: [lo, hi]}; one decoder (ProblemData) serves the verifier, baselines and exporters."""
+    from safepi_cli.export import load_controller
+    from safepi_cli.result import problem_data
+    from safepi_cli.simmodel import model_from_result
 
-    _, data = scalar
+    path, data = scalar
     assert data["problem"]["input_bounds"] == {"u": [-1.0, 1.0]}
-    np.testing.assert_array_equal(input_bounds(data["problem"], ("u",)), [[-1.0, 1.0]])
-    assert _input_bounds(data["problem"], ("u",)) == [(-1.0, 1.0)]
+    np.testing.assert_array_equal(problem_data(data["problem"]).bounds_array(), [[-1.0, 1.0]])
+    np.testing.assert_array_equal(model_from_result(data).bounds, [[-1.0, 1.0]])
+    assert load_controller(path, verify=False).input_bounds == [(-1.0, 1.0)]
 
 
 @pytest.mark.slow

@@ -37,7 +37,6 @@ Profiles: ``full`` runs each file as written; ``quick`` (for CI) caps ``max_iter
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -47,7 +46,7 @@ from typing import Any
 from .errors import InputError
 from .executor import ExecutorSettings, Tick, check_settings, execute
 from .isolate import Outcome
-from .task import TIER_ORDER, ProblemTask, empty_row, jsonable, relative_from, store_document
+from .task import TIER_ORDER, ProblemTask, empty_row, fmt_value, jsonable, relative_from, store_document
 
 PROFILES = ("quick", "full")
 QUICK_CAPS = {"max_iterations": 3, "alternation_rounds": 2, "barrier_rounds": 3}
@@ -160,10 +159,10 @@ def check_row(row: dict[str, Any], profile: str) -> tuple[list[str], list[str]]:
     iv = row.get("int_V")
     if "int_V_max" in exp:
         if iv is None or iv > float(exp["int_V_max"]):
-            miss.append(f"int_V: expected <= {exp['int_V_max']:.6g}, got {_g(iv)}")
+            miss.append(f"int_V: expected <= {exp['int_V_max']:.6g}, got {fmt_value(iv)}")
     if "int_V_min" in exp:
         if iv is None or iv < float(exp["int_V_min"]):
-            miss.append(f"int_V: expected >= {exp['int_V_min']:.6g} (a lower bound), got {_g(iv)}")
+            miss.append(f"int_V: expected >= {exp['int_V_min']:.6g} (a lower bound), got {fmt_value(iv)}")
     pub = exp.get("int_V_published")
     if isinstance(pub, list) and pub:
         last = float(pub[-1])
@@ -176,11 +175,11 @@ def check_row(row: dict[str, Any], profile: str) -> tuple[list[str], list[str]]:
     if "safe_volume_min" in exp:
         sv = row.get("safe_volume")
         if sv is None or sv < float(exp["safe_volume_min"]):
-            miss.append(f"safe set: expected size >= {exp['safe_volume_min']:.6g}, got {_g(sv)}")
+            miss.append(f"safe set: expected size >= {exp['safe_volume_min']:.6g}, got {fmt_value(sv)}")
     if "safe_volume_published" in exp:
         sv, ps = row.get("safe_volume"), float(exp["safe_volume_published"])
         word = "reached" if sv is not None and sv >= ps else "NOT reached"
-        remarks.append(f"published safe-set size {ps:.6g} {word}: ours {_g(sv)}")
+        remarks.append(f"published safe-set size {ps:.6g} {word}: ours {fmt_value(sv)}")
     if "iterations_min" in exp and row.get("iterations", 0) < int(exp["iterations_min"]):
         miss.append(f"iterations: expected >= {exp['iterations_min']}, got {row.get('iterations', 0)}")
     if "J_ratio_max" in exp:
@@ -192,16 +191,6 @@ def check_row(row: dict[str, Any], profile: str) -> tuple[list[str], list[str]]:
     if "note" in exp:
         remarks.append(str(exp["note"]))
     return miss, remarks
-
-
-def _g(x: Any, digits: int = 6) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, float):
-        if math.isinf(x):
-            return "inf"
-        return f"{x:.{digits}g}"
-    return str(x)
 
 
 # ---------------------------------------------------------------- the batch
@@ -326,9 +315,9 @@ def _finish(row: dict[str, Any], profile: str) -> None:
 
 def _line(k: int, total: int, r: dict[str, Any]) -> str:
     t = (r.get("times") or {}).get("wall")
-    pub = f" (published {_g(r['int_V_published'])})" if r.get("int_V_published") is not None else ""
-    s = (f"[{k}/{total}] {r['problem']}: {r['status']}, {r.get('iterations', 0)} it, int V {_g(r.get('int_V'))}{pub}, "
-         f"set {_g(r.get('safe_volume'), 4)}, tier {r.get('tier') or '-'}, {t if t is not None else 0:.1f} s")
+    pub = f" (published {fmt_value(r['int_V_published'])})" if r.get("int_V_published") is not None else ""
+    s = (f"[{k}/{total}] {r['problem']}: {r['status']}, {r.get('iterations', 0)} it, int V {fmt_value(r.get('int_V'))}{pub}, "
+         f"set {fmt_value(r.get('safe_volume'), 4)}, tier {r.get('tier') or '-'}, {t if t is not None else 0:.1f} s")
     if r.get("missed"):
         s += f" -- MISSED: {'; '.join(r['missed'])}"
     return s
@@ -344,10 +333,10 @@ COLUMNS = ("problem", "n", "m", "status", "iter", "int V", "published int V", "d
 def _cells(r: dict[str, Any]) -> list[str]:
     t = r.get("times") or {}
     return [
-        r["problem"], _g(r.get("n")), _g(r.get("m")), str(r.get("status")), _g(r.get("iterations")),
-        _g(r.get("int_V")), _g(r.get("int_V_published")), _g(r.get("delta"), 3), _g(r.get("safe_volume"), 4),
-        _g(r.get("safe_volume_published"), 4), _g(r.get("tier")), _g(r.get("J_ratio_median"), 4),
-        _g(r.get("J_safe_over_J_filtered_LQR"), 4),
+        r["problem"], fmt_value(r.get("n")), fmt_value(r.get("m")), str(r.get("status")), fmt_value(r.get("iterations")),
+        fmt_value(r.get("int_V")), fmt_value(r.get("int_V_published")), fmt_value(r.get("delta"), 3), fmt_value(r.get("safe_volume"), 4),
+        fmt_value(r.get("safe_volume_published"), 4), fmt_value(r.get("tier")), fmt_value(r.get("J_ratio_median"), 4),
+        fmt_value(r.get("J_safe_over_J_filtered_LQR"), 4),
         _s(t.get("formulate")), _s(t.get("solve")), _s(t.get("verify")), _s(t.get("simulate")), _s(t.get("wall")),
         r.get("check", "-"),
     ]
@@ -384,8 +373,8 @@ def write_summaries(res: BatchResult) -> None:
         items += [f"MISSED {m}" for m in r.get("missed", [])]
         items += list(r.get("remarks", []))
         if r.get("int_V_published_history") and r.get("int_V_history"):
-            ours = ", ".join(_g(v) for v in r["int_V_history"])
-            pub = ", ".join(_g(float(v)) for v in r["int_V_published_history"])
+            ours = ", ".join(fmt_value(v) for v in r["int_V_history"])
+            pub = ", ".join(fmt_value(float(v)) for v in r["int_V_published_history"])
             items.append(f"int V per iterate: ours [{ours}]; published [{pub}]")
         if r.get("overrides"):
             items.append(f"profile overrides: {r['overrides']}")

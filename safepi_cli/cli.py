@@ -65,11 +65,9 @@ def _run(fn: Callable[[], int], source: Path | None = None) -> None:
 
 
 def _fmt(x: Any, digits: int = 6) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, float):
-        return f"{x:.{digits}g}"
-    return str(x)
+    from .task import fmt_value
+
+    return fmt_value(x, digits)
 
 
 @app.command()

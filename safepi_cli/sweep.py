@@ -34,7 +34,7 @@ from typing import Any
 from . import __version__
 from .errors import InputError
 from .executor import ExecutorSettings, Tick, check_settings, execute
-from .task import ProblemTask, empty_row, jsonable, load_problem_text, row_from_document
+from .task import ProblemTask, empty_row, fmt_value, jsonable, load_problem_text, row_from_document
 
 SCHEMA = "safepi.sweep/1"
 MODES = ("product", "zip")
@@ -382,18 +382,10 @@ def _old_rows(out: Path) -> dict[str, dict[str, Any]]:
         return {}
 
 
-def _g(x: Any, digits: int = 6) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, float):
-        return f"{x:.{digits}g}"
-    return str(x)
-
-
 def _line(r: dict[str, Any], k: int, total: int, what: str = "") -> str:
     t = (r.get("times") or {}).get("wall")
-    s = (f"[{k}/{total}] {r['variant']}: {r.get('status')}, {r.get('iterations', 0)} it, int V {_g(r.get('int_V'))}, "
-         f"delta {_g(r.get('delta'), 3)}, set {_g(r.get('safe_volume'), 4)}, J/J* {_g(r.get('J_ratio_median'), 4)}")
+    s = (f"[{k}/{total}] {r['variant']}: {r.get('status')}, {r.get('iterations', 0)} it, int V {fmt_value(r.get('int_V'))}, "
+         f"delta {fmt_value(r.get('delta'), 3)}, set {fmt_value(r.get('safe_volume'), 4)}, J/J* {fmt_value(r.get('J_ratio_median'), 4)}")
     s += f", {what}" if what else f", {t if t is not None else 0:.1f} s"
     if r.get("status") != "certified" and r.get("message"):
         s += f" -- {str(r['message']).splitlines()[0]}"
@@ -427,8 +419,8 @@ def write_summaries(res: SweepResult, base: str | Path) -> None:
                                                        else str(r.get("message") or "").splitlines()[0][:120])
         cells = [r.get("variant", "-")] + [json.dumps(jsonable(r.get("parameters", {}).get(a.path)))
                                           for a in res.axes]
-        cells += [str(r.get("status")), _g(r.get("iterations"))] + [_g(r.get(k), 4) for k, _ in METRICS]
-        cells += [_g(t.get("solve"), 3), _g(t.get("wall"), 3), note]
+        cells += [str(r.get("status")), fmt_value(r.get("iterations"))] + [fmt_value(r.get(k), 4) for k, _ in METRICS]
+        cells += [fmt_value(t.get("solve"), 3), fmt_value(t.get("wall"), 3), note]
         lines.append("| " + " | ".join(str(c).replace("|", "/") for c in cells) + " |")
     lines += ["", "int V = int_Omega V of the final certified iterate (a proven cost bound integrated over the "
               "domain); delta = its slack (0: a true cost bound); safe set = size of {h >= 0}; J/J* = median "

@@ -64,6 +64,15 @@ def load_problem_text(text: str, source: str, workdir: str | Path, overrides: di
     return prob
 
 
+def fmt_value(x: Any, digits: int = 6) -> str:
+    """A table cell: '-' for None, ``digits`` significant digits for a float (``inf`` stays ``inf``)."""
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
 def _worst_tier(tiers: list[str]) -> str | None:
     if not tiers:
         return None

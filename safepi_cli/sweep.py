@@ -24,7 +24,6 @@ import hashlib
 import itertools
 import json
 import re
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -260,22 +259,21 @@ def make_variants(base: str | Path, axes: list[Axis], mode: str = "product", out
     name = raw.get("name", base.stem)
     names = _short_names(axes)
     variants: list[Variant] = []
-    with tempfile.TemporaryDirectory(prefix="safepi-sweep-") as work:
-        for params in grid(axes, mode):
-            data = copy.deepcopy(raw)
-            data["name"] = name
-            for path, v in params.items():
-                set_path(data, path, v)
-            key = "_".join(f"{n}={_label(v)}" for n, v in zip(names, params.values()))
-            desc = ", ".join(f"{p}={json.dumps(jsonable(v))}" for p, v in params.items())
-            vtext = (f"# safepi sweep variant {key} of {base}\n# {desc}\n"
-                     + yaml.safe_dump(data, sort_keys=False, allow_unicode=True, width=1000, default_flow_style=None))
-            src = str(Path(out) / key / "problem.yaml")
-            try:
-                load_problem_text(vtext, src, work)
-            except InputError as exc:
-                raise InputError(f"sweep variant {key} ({desc}): {exc}") from None
-            variants.append(Variant(key, params, vtext))
+    for params in grid(axes, mode):
+        data = copy.deepcopy(raw)
+        data["name"] = name
+        for path, v in params.items():
+            set_path(data, path, v)
+        key = "_".join(f"{n}={_label(v)}" for n, v in zip(names, params.values()))
+        desc = ", ".join(f"{p}={json.dumps(jsonable(v))}" for p, v in params.items())
+        vtext = (f"# safepi sweep variant {key} of {base}\n# {desc}\n"
+                 + yaml.safe_dump(data, sort_keys=False, allow_unicode=True, width=1000, default_flow_style=None))
+        src = str(Path(out) / key / "problem.yaml")
+        try:
+            load_problem_text(vtext, src)
+        except InputError as exc:
+            raise InputError(f"sweep variant {key} ({desc}): {exc}") from None
+        variants.append(Variant(key, params, vtext))
     return variants
 
 

@@ -51,13 +51,12 @@ class ProblemTask:
     file_from_result: str | None = None  # the source's path from the client's result directory
 
 
-def load_problem_text(text: str, source: str, workdir: str | Path, overrides: dict[str, Any] | None = None) -> Problem:
+def load_problem_text(text: str, source: str, overrides: dict[str, Any] | None = None) -> Problem:
     """Parse a problem given as YAML text exactly as :func:`safepi_cli.spec.load_problem` parses a file.
 
     One loader, with all its input limits (:func:`safepi_cli.spec.problem_from_text`); messages and the recorded
-    path name ``source``. ``workdir`` is unused (kept for the callers' signature).
+    path name ``source``.
     """
-    del workdir
     prob = problem_from_text(text, source, default_name=Path(source).stem, overrides=overrides or None)
     if prob.name in (".", ".."):
         raise InputError(f"{source}: name: {prob.name!r} is not a valid directory name")
@@ -150,7 +149,7 @@ def run_task(arg: tuple[ProblemTask, str]) -> dict[str, Any]:
     times = {"formulate": 0.0, "solve": 0.0, "verify": 0.0, "simulate": 0.0}
     data: dict[str, Any] | None = None
     try:
-        prob = load_problem_text(task.text, task.source, workdir, task.overrides)
+        prob = load_problem_text(task.text, task.source, task.overrides)
         row.update(problem=prob.name, n=prob.n, m=prob.m, expect=prob.expect)
         outcome = solve(prob, Path(workdir) / "out")
         data = outcome.data

@@ -19,8 +19,8 @@ The constraint is exactly C4's, so the certified policy is a feasible point wher
 holds (everywhere): the QP is feasible on the whole state space, and a run that finds it infeasible is a
 bug.  One affine constraint ``a + b u >= 0`` has the closed-form minimizer
 ``u = u_nom + max(0, -(a + b u_nom)) R^-1 b' / (b R^-1 b')``.  With input bounds (``input_bounds`` in the
-problem section) it is a small QP, solved exactly by a monotone one-dimensional search (see
-:func:`cbf_filter`); then it can be infeasible (the certified policy need not respect the bounds), and every
+problem section) it is a small dense QP, solved by Clarabel at every evaluation of the closed loop (see
+:class:`BoundedQP`); then it can be infeasible (the certified policy need not respect the bounds), and every
 law is saturated, as an actuator would.
 """
 
@@ -163,7 +163,8 @@ class Filter:
 
     u: Any  # the filtered input
     residual: Any  # a + b u: >= 0 where the filter met its constraint
-    feasible: Any  # 1 where the QP is feasible (b != 0 or a + b u_nom >= 0), else 0
+    feasible: Any  # 1 where the QP is feasible, else 0
+    qp: Any = None  # the QP solver the expressions call (:class:`BoundedQP`): kept alive with them
 
 
 def saturate(u: Any, bounds: np.ndarray | None) -> Any:
@@ -175,19 +176,103 @@ def saturate(u: Any, bounds: np.ndarray | None) -> Any:
     return ca.fmin(ca.fmax(u, ca.DM(bounds[:, 0])), ca.DM(bounds[:, 1]))
 
 
-BISECTIONS = 80
-BIG = 1e8  # an infinite bound in the bisection's bracket
+class BoundedQP:
+    """The CBF-QP with input bounds at one state, solved by Clarabel (a dense QP with m variables).
+
+    ``min (u - u_nom)' R (u - u_nom)  s.t.  a + b u >= 0,  lo <= u <= hi`` for any symmetric positive definite
+    R (infinite bounds omitted).  Feasibility is decided exactly before the solve: the QP is feasible iff
+    ``a + max_{lo <= u <= hi} b u >= 0`` (a box: ``sum_j max(b_j lo_j, b_j hi_j)``).  When it is infeasible the
+    input that comes closest to the constraint is applied (every input with authority on h at the bound in the
+    direction of b, the others the QP's choice) and the step is flagged.
+    """
+
+    def __init__(self, R: np.ndarray, bounds: np.ndarray) -> None:
+        self.R = np.asarray(R, dtype=float)
+        self.lo, self.hi = np.asarray(bounds[:, 0], dtype=float), np.asarray(bounds[:, 1], dtype=float)
+        self.m = self.R.shape[0]
+        self.solves = 0
+
+    def solve(self, a: float, b: np.ndarray, u_nom: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The QP's minimizer and whether the QP is feasible."""
+        import clarabel
+        import scipy.sparse as sp
+
+        m, lo, hi = self.m, self.lo, self.hi
+        b = np.asarray(b, dtype=float).reshape(m)
+        u_nom = np.asarray(u_nom, dtype=float).reshape(m)
+        with np.errstate(invalid="ignore"):  # 0 * inf: an input without authority on h
+            reach = np.where(b > 0, b * hi, np.where(b < 0, b * lo, 0.0))
+        best = a + float(np.sum(reach))
+        feasible = bool(best >= 0)
+        fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
+        rows = [np.eye(m)[fin_hi], -np.eye(m)[fin_lo]]
+        rhs = [hi[fin_hi], -lo[fin_lo]]
+        cones = []
+        if feasible:
+            rows.insert(0, -b[None, :])
+            rhs.insert(0, np.array([a]))
+        else:  # the inputs with authority at their bound in the direction of b; the others free
+            auth = b != 0
+            corner = np.where(b > 0, hi, lo)[auth]
+            if auth.any():
+                cones.append(clarabel.ZeroConeT(int(auth.sum())))
+            rows.insert(0, np.eye(m)[auth])
+            rhs.insert(0, corner)
+        A = np.vstack(rows)
+        bb = np.concatenate(rhs)
+        nz = A.shape[0] - (int((b != 0).sum()) if not feasible else 0)
+        if nz:
+            cones.append(clarabel.NonnegativeConeT(nz))
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-11
+        P = sp.csc_matrix(np.triu(2.0 * self.R))
+        solver = clarabel.DefaultSolver(P, -2.0 * self.R @ u_nom, sp.csc_matrix(A), bb, cones, st)
+        sol = solver.solve()
+        self.solves += 1
+        if str(sol.status) not in ("Solved", "AlmostSolved"):
+            raise SafepiError(f"the CBF-QP filter's QP could not be solved at a = {a:g}, b = {b.tolist()} "
+                              f"(Clarabel: {sol.status})")
+        return np.asarray(sol.x, dtype=float), feasible
+
+
+def _qp_callback(qp: BoundedQP) -> Any:
+    """``(a, b, u_nom) -> (u, feasible)`` as a CasADi Function calling :class:`BoundedQP` (derivatives by finite
+    differences, which CVODES needs only for its Newton matrix)."""
+    import casadi as ca
+
+    class _QP(ca.Callback):
+        def __init__(self) -> None:
+            ca.Callback.__init__(self)
+            self.construct("cbf_qp", {"enable_fd": True})
+
+        def get_n_in(self) -> int:
+            return 3
+
+        def get_n_out(self) -> int:
+            return 2
+
+        def get_sparsity_in(self, i: int) -> Any:
+            return ca.Sparsity.dense(*((1, 1), (1, qp.m), (qp.m, 1))[i])
+
+        def get_sparsity_out(self, i: int) -> Any:
+            return ca.Sparsity.dense(*((qp.m, 1), (1, 1))[i])
+
+        def eval(self, arg: list[Any]) -> list[Any]:
+            u, ok = qp.solve(float(arg[0]), np.array(arg[1]).reshape(-1), np.array(arg[2]).reshape(-1))
+            return [ca.DM(u), ca.DM(float(ok))]
+
+    return _QP()
 
 
 def cbf_filter(x: Any, fx: Any, G: Any, R: np.ndarray, u_nom: Any, h: Poly, Z: Poly | None, alpha: float,
                bounds: np.ndarray | None = None) -> Filter:
     """The CBF-QP filter ``min ||u - u_nom||_R^2 s.t. dh/dx (f + g u) + Z h >= 0`` (``alpha h`` when Z is unknown).
 
-    Without bounds: the closed-form min-norm solution.  With bounds lo <= u <= hi (R diagonal): the KKT point
-    is ``u(lam) = clip(u_nom + lam R^-1 b', lo, hi)`` with the smallest ``lam >= 0`` such that
-    ``a + b u(lam) >= 0``; ``a + b u(lam)`` is continuous and nondecreasing in lam, so lam is found by
-    bisection (:data:`BISECTIONS` halvings, unrolled into the expression).  The QP is infeasible exactly when
-    even the fully saturated ``u(lam_max)`` misses the constraint; that input is applied and the step flagged.
+    Without bounds: the closed-form min-norm solution ``u = u_nom + max(0, -(a + b u_nom)) R^-1 b' / (b R^-1 b')``
+    (exact for any symmetric positive definite R).  With bounds lo <= u <= hi: the QP solved by Clarabel at every
+    evaluation of the closed loop (:class:`BoundedQP`), which needs ``x`` to be a CasADi MX symbol; it is
+    infeasible exactly when ``a + max_{lo <= u <= hi} b u < 0``, and then flagged.
     """
     import casadi as ca
 
@@ -196,36 +281,18 @@ def cbf_filter(x: Any, fx: Any, G: Any, R: np.ndarray, u_nom: Any, h: Poly, Z: P
     zx = Z.to_casadi(x) if Z is not None else alpha
     a = ca.dot(grad, fx) + zx * hx
     b = ca.mtimes(grad.T, G)  # 1 x m
-    RinvbT = ca.mtimes(ca.DM(np.linalg.inv(R)), b.T)
-    den = ca.mtimes(b, RinvbT)
-    psi = a + ca.mtimes(b, u_nom)
     if bounds is None:
+        RinvbT = ca.mtimes(ca.DM(np.linalg.inv(R)), b.T)
+        den = ca.mtimes(b, RinvbT)
+        psi = a + ca.mtimes(b, u_nom)
         lam = ca.if_else(den > TINY, ca.fmax(0, -psi) / ca.fmax(den, TINY), 0)
         u = u_nom + lam * RinvbT
         feasible = ca.if_else(den > TINY, 1, ca.if_else(psi >= 0, 1, 0))
         return Filter(u, a + ca.mtimes(b, u), feasible)
-    if np.count_nonzero(R - np.diag(np.diag(R))):
-        raise SafepiError("the CBF-QP filter with input bounds needs a diagonal R")
-    lo, hi = ca.DM(np.maximum(bounds[:, 0], -BIG)), ca.DM(np.minimum(bounds[:, 1], BIG))
-
-    def u_of(lam: Any) -> Any:
-        return ca.fmin(ca.fmax(u_nom + lam * RinvbT, lo), hi)
-
-    def g_of(lam: Any) -> Any:
-        return a + ca.mtimes(b, u_of(lam))
-
-    # lam_max: past it every input with authority is saturated in the direction of b
-    dirs = ca.fabs(RinvbT)
-    safe_d = ca.fmax(dirs, TINY)
-    reach = ca.fmax(ca.fmax((hi - u_nom) / safe_d, (u_nom - lo) / safe_d), 0)
-    lam_max = ca.mmax(ca.if_else(dirs > TINY, reach, 0)) + 1
-    lo_l, hi_l = ca.SX(0), lam_max
-    for _ in range(BISECTIONS):
-        mid = (lo_l + hi_l) / 2
-        ok = g_of(mid) >= 0
-        lo_l, hi_l = ca.if_else(ok, lo_l, mid), ca.if_else(ok, mid, hi_l)
-    g0 = g_of(0)
-    lam = ca.if_else(g0 >= 0, 0, hi_l)
-    u = u_of(lam)
-    feasible = ca.if_else(g_of(lam_max) >= 0, 1, 0)
-    return Filter(u, a + ca.mtimes(b, u), feasible)
+    if not isinstance(x, ca.MX):
+        raise SafepiError("the CBF-QP filter with input bounds calls a QP solver: build it on a CasADi MX symbol")
+    qp = BoundedQP(R, np.asarray(bounds, dtype=float))
+    fn = _qp_callback(qp)
+    u, feasible = fn(a, b, u_nom)
+    flt = Filter(u, a + ca.mtimes(b, u), feasible, qp=(qp, fn))
+    return flt

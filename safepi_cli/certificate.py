@@ -21,7 +21,8 @@ from .sos import GramRecord, gram_poly
 class Context:
     """Everything a certificate identity refers to (exact or float polynomials).
 
-    ``F`` is the closed-loop vector field ``f + g u``; ``uRu`` is ``u' R u``.
+    ``F`` is the closed-loop vector field ``f + g u``; ``uRu`` is ``u' R u``; ``V_prev``, ``h_prev`` belong to
+    the previous iterate.
     """
 
     names: tuple[str, ...]
@@ -31,6 +32,7 @@ class Context:
     V: Poly | None = None
     V_prev: Poly | None = None
     h: Poly | None = None
+    h_prev: Poly | None = None  # the previous iterate's barrier (C3 localized to both safe sets)
     Z: Poly | None = None
     delta: Any = 0
     eps_V: Any = 0
@@ -122,9 +124,11 @@ class C2Performance(Certificate):
 
 
 class C3Improvement(Certificate):
-    """C3 improvement: ``V_prev - V - sigma_M h = m' Q m`` (sigma_M = 0 when global).
+    """C3 improvement: ``V_prev - V - sigma_M h - sigma_N h_prev = m' Q m``, sigma_M, sigma_N SOS (absent: 0).
 
-    Proves ``V <= V_prev`` (on ``{h >= 0}`` when localized).
+    Proves ``V <= V_prev`` everywhere (no multiplier), on ``{h >= 0}`` (sigma_M), or on
+    ``{h >= 0, h_prev >= 0}`` (sigma_N too): the set where both the new and the previous cost bound are
+    proven.  ``h_prev`` is the previous iterate's barrier (``ctx.h_prev``), never a polynomial stored with C3.
     """
 
     kind, title = "C3", "improvement"
@@ -134,6 +138,8 @@ class C3Improvement(Certificate):
         p = ctx.V_prev - ctx.V
         if "sigma_M" in rec.multipliers:
             p = p - _mult(rec, "sigma_M", exact, ctx.names) * ctx.h
+        if "sigma_N" in rec.multipliers:
+            p = p - _mult(rec, "sigma_N", exact, ctx.names) * ctx.h_prev
         return p
 
 

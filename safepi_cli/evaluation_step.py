@@ -31,8 +31,14 @@ class EvaluationStep(StepContext):
         return d
 
     @robust
-    def evaluate(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool, use_c3: bool = True) -> _Step:
-        """E(u, h): min int_Omega V (+ K_delta delta^2) s.t. C1, C2 (on {h >= 0}), C3."""
+    def evaluate(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool, use_c3: bool = True,
+                 h_prev: Poly | None = None) -> _Step:
+        """E(u, h): min int_Omega V (+ K_delta delta^2) s.t. C1, C2 (on {h >= 0}), C3.
+
+        C3 localized (``monotone: local``) holds on ``{h >= 0, h_prev >= 0}``, the set where both the new and
+        the previous cost bound are proven: ``V_prev - V - sigma_M h - sigma_N h_prev`` is SOS.  ``h_prev`` is
+        the previous iterate's barrier (None: on {h >= 0} only).
+        """
         P, B, o = self.P, self.B, self.o
         F = B.closed_loop(u)
         prog = self.B.program()
@@ -67,6 +73,10 @@ class EvaluationStep(StepContext):
                 sM = B.sos_mult(prog, B.mdeg(self.deg.value, h.degree()), "C3_sigma_M", vanish=True)
                 e3 = e3 - sM * h
                 mults3["sigma_M"] = "C3_sigma_M"
+                if h_prev is not None and B.mdeg(self.deg.value, h_prev.degree()) >= 2:
+                    sN = B.sos_mult(prog, B.mdeg(self.deg.value, h_prev.degree()), "C3_sigma_N", vanish=True)
+                    e3 = e3 - sN * h_prev
+                    mults3["sigma_N"] = "C3_sigma_N"
             prog.add_sos(e3, "C3", 0.0)
         w = self.moments(V.exps)
         scale = abs(self.int_box(V_prev)) if V_prev is not None else float(w @ np.ones(len(w)))
@@ -85,13 +95,15 @@ class EvaluationStep(StepContext):
                      {"delta": dval}),
         ]
         if use_c3:
-            where = "on {h >= 0}" if mults3 else "everywhere"
+            where = ("on {h >= 0, h_prev >= 0}" if "sigma_N" in mults3 else "on {h >= 0}" if mults3
+                     else "everywhere")
             recs.append(B.record("C3", "C3", f"V <= V_prev {where}", res, "C3", mults3, {}))
         return _Step(True, res.status, recs, {"V": Vp, "delta": dval, "notes": notes}, res)
 
-    def evaluate_monotone(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool) -> _Step:
+    def evaluate_monotone(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool,
+                          h_prev: Poly | None = None) -> _Step:
         """E(u, h) with C3; when C3 makes it fail, without C3 (and say so)."""
-        st = self.evaluate(u, h, V_prev, allow_delta)
+        st = self.evaluate(u, h, V_prev, allow_delta, h_prev=h_prev)
         if st.ok or V_prev is None or self.o.monotone == "off":
             return st
         st2 = self.evaluate(u, h, V_prev, allow_delta, use_c3=False)

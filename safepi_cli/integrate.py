@@ -35,14 +35,16 @@ def build_loop(name: str, x: Any, rhs: Any, accumulate: list[Any], grid: np.ndar
                tol: float = DEFAULT_TOL) -> Loop:
     """A CVODES integrator of ``x' = rhs(x)``, ``c_k' = accumulate[k](x)`` with outputs at ``grid[1:]``.
 
-    ``x`` is a CasADi SX symbol (n x 1), ``rhs`` and each accumulated rate CasADi expressions in it.
+    ``x`` is a CasADi SX (or MX, when the law calls a solver) symbol (n x 1), ``rhs`` and each accumulated rate
+    CasADi expressions in it.
     """
     import casadi as ca
 
     n, k = int(x.shape[0]), len(accumulate)
-    c = ca.SX.sym("c", k)
+    sym = type(x)
+    c = sym.sym("c", k)
     running = ca.sumsqr(x) <= bound**2
-    ode = ca.if_else(running, ca.vertcat(rhs, *accumulate), ca.SX.zeros(n + k, 1))
+    ode = ca.if_else(running, ca.vertcat(rhs, *accumulate), sym.zeros(n + k, 1))
     dae = {"x": ca.vertcat(x, c), "ode": ode}
     opts = {"reltol": tol, "abstol": tol, "max_num_steps": 20000, "disable_internal_warnings": True}
     grid = np.asarray(grid, dtype=float)

@@ -148,3 +148,31 @@ def view_box(problem: Problem, h: Poly | None = None) -> tuple[np.ndarray, np.nd
                 hi = np.maximum(hi, xc + 1.05 * half)
     return lo, hi
 
+
+
+@dataclass(frozen=True)
+class Growth:
+    """How a new safe set compares with the previous one (sampled, for the loop's acceptance only)."""
+
+    grew: bool  # larger by more than the tolerance, and containing the previous set at every sample
+    size_prev: float
+    size_new: float
+    looser: float  # max over the previous set's samples of V_new - V_prev (> 0: the bound got looser there)
+
+
+def growth(h_prev: Poly, h_new: Poly, V_prev: Poly, V_new: Poly, problem: Problem, rel: float = 1e-2) -> Growth:
+    """Whether ``{h_new >= 0}`` contains ``{h_prev >= 0}`` and is larger by a factor ``1 + rel``.
+
+    Containment is checked on seeded Sobol samples of :func:`measure_region` that lie in the previous set (a
+    decision of the loop, not a certified claim); ``looser`` is ``max(V_new - V_prev)`` on those samples.
+    """
+    from scipy.stats import qmc
+
+    a, b = safe_set_size(h_prev, problem), safe_set_size(h_new, problem)
+    lo, hi = measure_region(problem)
+    pts = lo + (hi - lo) * qmc.Sobol(d=problem.n, scramble=True, seed=problem.options.seed).random(QMC_POINTS)
+    inside = pts[h_prev.evaluate(pts) >= 0]
+    looser = float(np.max(V_new.evaluate(inside) - V_prev.evaluate(inside))) if inside.shape[0] else 0.0
+    finite = math.isfinite(a) and math.isfinite(b) and a > 0
+    grew = bool(finite and b > a * (1 + rel) and inside.shape[0] and np.all(h_new.evaluate(inside) >= 0))
+    return Growth(grew, a, b, looser)

@@ -243,10 +243,8 @@ def _casadi_vec(polys: list[Poly], x: Any) -> Any:
 
 
 def _g_matrix(model: ResultModel, x: Any) -> Any:
-    """The input matrix g(x) as a CasADi SX matrix (n x m)."""
-    import casadi as ca
-
-    G = ca.SX(model.n, model.m)
+    """The input matrix g(x) as a CasADi matrix (n x m) of the symbol's type (SX, or MX)."""
+    G = type(x)(model.n, model.m)  # SX, or MX when a law calls a QP solver
     for i in range(model.n):
         for j in range(model.m):
             if model.g[i][j].nterms:
@@ -366,7 +364,7 @@ def _build_loop(model: ResultModel, law: Law, x: Any, grid: np.ndarray, bound: f
     if law.filt is not None:
         outs = [law.u, law.filt.residual, law.filt.feasible]
     else:
-        outs = [law.u, ca.SX(0), ca.SX(1)]
+        outs = [law.u, type(x)(0), type(x)(1)]
     outs.append(law.u if law.demand is None else law.demand)
     ufun = ca.Function(f"u_{law.id}", [x], outs)
     return _Loop(loop, ufun, tuple(cols))
@@ -616,7 +614,8 @@ def simulate_result(data: dict[str, Any], optimum: bool = True, unconstrained: b
     st = settings_of(model)
     X0 = initial_states(model, st)
     grid = np.linspace(0.0, st.horizon, st.steps + 1)
-    x = ca.SX.sym("x", model.n)
+    # with input bounds the filters call a QP solver (Clarabel) at every evaluation: an MX graph
+    x = (ca.MX if model.bounds is not None and model.m else ca.SX).sym("x", model.n)
     nominals, notes = nominal_controllers(model, unconstrained)
     if model.bounds is not None:
         notes.append("input bounds " + ", ".join(f"{u} in [{lo:g}, {hi:g}]" for u, (lo, hi)

@@ -23,7 +23,7 @@ from .formulation import _Builder, _sq_norm, _Step, describe, robust, suggestion
 from .improvement_step import ImprovementStep
 from .initial_policy import InitialPolicyStep
 from .poly import Poly, linear_part
-from .safe_set import quadratic_part, safe_set_measure, safe_set_size, view_box  # noqa: F401 - re-exported
+from .safe_set import growth, quadratic_part, safe_set_measure, safe_set_size, view_box  # noqa: F401 - re-exported
 from .spec import Problem
 
 Progress = Callable[[dict[str, Any]], None]
@@ -120,7 +120,7 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             if it is None:
                 message = f"converged after {i - 1} iterations ({self._stop_reason})"
                 break
-            if abs(prev.int_V - it.int_V) <= self.o.tolerance * abs(prev.int_V):
+            if abs(prev.int_V - it.int_V) <= self.o.tolerance * abs(prev.int_V) and not _grew(prev, it, self.o.tolerance):
                 message = f"converged after {i} iterations (relative change of int V below {self.o.tolerance:g})"
                 break
         if self._iterates[-1].delta > 0:
@@ -278,6 +278,23 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
         return InfeasibleError(f"C2 (performance) fails for the initial policy even with delta > 0: {cause}",
                                condition="C2", suggestion=suggestion(last, "degrees.value (and the multiplier degree)"))
 
+    def _set_progress(self, prev: Iterate, h: Poly, V: Poly, ev: _Step) -> str | None:
+        """Acceptance rule 2 (docs/iteration.md): with input bounds, a candidate whose int V is larger is still
+        progress when it certifies a cost bound (delta = 0) on a safe set that contains the previous one and is
+        larger.  Returns the note that says so (with how much looser the bound got on the previous set), or None."""
+        if not _bounded(self.P) or ev.values["delta"] > 0 or prev.delta > 0:
+            return None
+        g = growth(prev.h, h, prev.V, V, self.P)
+        if not g.grew:
+            return None
+        c3 = next((r for r in ev.records if r.kind == "C3"), None)
+        bound = ("V <= V_prev where both are proven (C3)" if c3 is not None else
+                 f"C3 not provable: V exceeds V_prev by up to {g.looser:.3g} on the previous set (sampled); the "
+                 "previous iterate keeps its tighter bound there")
+        return (f"the certified safe set grew from {g.size_prev:.4g} to {g.size_new:.4g} (it contains the previous "
+                f"one at every sample) while int V rose from {prev.int_V:.6g} to {self.int_box(V):.6g}: kept as "
+                f"progress of the set; {bound}")
+
     def _iteration(self, i: int, prev: Iterate) -> Iterate | None:
         """Steps 1-2 once: improvement candidates, then the evaluation of the first that certifies.
 
@@ -305,7 +322,7 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
         last: _Step | None = None
         rejected = False
         for (u, us, hc, Zc, recs, inter), relax in attempts:
-            ev = self.evaluate_monotone(u, hc, V, allow_delta=relax)
+            ev = self.evaluate_monotone(u, hc, V, allow_delta=relax, h_prev=h)
             last = ev
             if not ev.ok:
                 continue
@@ -316,9 +333,12 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             Vn = ev.values["V"]
             int_new = self.int_box(Vn)
             if int_new > prev.int_V and ev.values["delta"] <= prev.delta:
-                # no improvement (C3 had to be dropped and the bound got worse): keep prev
-                self._stop_reason = f"iteration {i} did not improve int V"
-                return None
+                # int V did not improve: progress only if the certified set grew (docs/iteration.md)
+                note = self._set_progress(prev, hc, Vn, ev)
+                if note is None:
+                    self._stop_reason = f"iteration {i} did not improve int V"
+                    return None
+                ev.values.setdefault("notes", []).append(note)
             if ev.values["delta"] > 0 and prev.delta == 0:
                 self._stop_reason = f"iteration {i} would need delta > 0: kept the last iterate with a cost bound"
                 return None
@@ -344,6 +364,12 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             f"iteration {i}: policy evaluation failed even with delta > 0 ({cause}); "
             f"kept the {len(self._iterates)} certified iterate(s)",
             condition="C2", suggestion=suggestion(last, "degrees.value"))
+
+
+def _grew(prev: Iterate, it: Iterate, tol: float) -> bool:
+    """Whether the safe set grew by more than the relative tolerance (finite sizes only)."""
+    a, b = prev.safe_area, it.safe_area
+    return a is not None and b is not None and 0 < a < float("inf") and b > a * (1 + tol) and b < float("inf")
 
 
 def _bounded(problem: Problem) -> bool:

@@ -284,6 +284,7 @@ def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | N
     ctx = Context(
         names=names, F=F, q=pd.q.exact() if pd.q is not None else None, uRu=uRu, V=poly("V"),
         V_prev=poly("V", prev) if prev is not None else None, h=poly("h"),
+        h_prev=poly("h", prev) if prev is not None else None,
         delta=_rational(it.get("delta", 0.0), f"{where}.delta"),
         unsafe=[[p.exact() for p in S] for S in pd.unsafe], initial=[p.exact() for p in pd.initial],
         policy=policy, bounds={j: (Fraction(lo), Fraction(hi)) for j, lo, hi in pd.bounded_inputs()},
@@ -350,7 +351,7 @@ def proven_claim(rec: CertRecord, pd: ProblemData) -> str:
         where = on if "sigma_P" in rec.multipliers else "in R^n"
         return f"dV/dt <= -q - u'Ru + delta {where} (delta = {num('delta')})"
     if rec.kind == "C3":
-        return "V <= V_prev" + (f" {on}" if "sigma_M" in rec.multipliers else "")
+        return "V <= V_prev" + c3_region(rec.multipliers)
     if rec.kind == "C4":
         return "{h >= 0} is forward invariant under the policy"
     if rec.kind == "C5":
@@ -367,6 +368,14 @@ def proven_claim(rec: CertRecord, pd: ProblemData) -> str:
             return f"{u}(x) <= {bounds[j][1]:g} {on}" if side == "hi" else f"{u}(x) >= {bounds[j][0]:g} {on}"
         return "input bound (malformed)"
     return f"unknown certificate kind {rec.kind!r}"
+
+
+def c3_region(mults: Any) -> str:
+    """Where C3 proves V <= V_prev, from the multipliers it carries (the polynomials are the iterates')."""
+    if "sigma_N" in mults:
+        return " on {h >= 0, h_prev >= 0} (the new and the previous safe set)" if "sigma_M" in mults else \
+            " on {h_prev >= 0} (the previous safe set)"
+    return " on {h >= 0}" if "sigma_M" in mults else ""
 
 
 def _rational(x: Any, where: str) -> Fraction:
@@ -395,6 +404,8 @@ def _claim_shape(rec: CertRecord, local: Context, pd: ProblemData, ctx: Context)
             return f"eps_h = {float(local.eps_h):g} is not positive: h < 0 on the unsafe set would not follow"
     if rec.kind == "C3" and ctx.V_prev is None:
         return "C3 needs a previous iterate's V"
+    if rec.kind == "C3" and "sigma_N" in rec.multipliers and ctx.h_prev is None:
+        return "C3 localized to the previous safe set needs the previous iterate's h"
     if rec.kind == "C7":
         from .certificate import C7InputBound
 
@@ -467,8 +478,9 @@ def statements(pd: ProblemData, it: dict[str, Any], checks: list[CertCheck],
         else:
             out.append(f"{who}: NOT proven: the cost bound J(x0) <= V(x0) (needs C1, C2 and, on a safe set, C4)")
     if "C3" in ok:
-        where = " on {h >= 0}" if localized("C3") else ""
-        out.append(f"{who}: V <= V_prev{where} (improvement over the previous iterate)")
+        c3 = next((c for c in it.get("certificates", []) if c.get("id") == "C3"), {})
+        out.append(f"{who}: V <= V_prev{c3_region(c3.get('multipliers') or {})} (improvement over the previous "
+                   "iterate)")
     if it.get("policy") is not None:
         c7 = {c.name: c.ok for c in checks if c.id == "C7"}
         for j, lo, hi in pd.bounded_inputs():

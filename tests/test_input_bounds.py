@@ -67,12 +67,13 @@ def test_scalar_safe_set_respects_the_bound(scalar: tuple[Path, dict]) -> None:
     assert -0.5 - 1e-9 <= a0 and b0 <= 0.5 + 1e-9  # S(u0) inside [-0.5, 0.5] ...
     assert a0 <= -0.49 and b0 >= 0.49  # ... and (near) the largest such set (measured 0.4996)
     a, b = _interval(data["iterates"][-1]["h"])
-    assert -1 < a and b < 1
+    assert -1 < a <= -0.7 and 0.7 <= b < 1  # after the iteration: [-0.7, 0.7] inside S inside (-1, 1)
     rep = verify_result(data, result_path=path)
     assert rep.ok
     c7 = [c for c in rep.checks if c.id == "C7"]
     assert {c.name for c in c7 if c.iterate == 0} == {"C7_0_lo", "C7_0_hi"}
     assert all(c.tier == "exact" for c in c7)
+    assert {c.iterate for c in c7} == {it["index"] for it in data["iterates"]}  # C7 on every iterate, the final too
     assert any("-1 <= u(x) <= 1 for every x in the safe set" in s and "no saturation" in s for s in rep.statements)
     # by sampling: |u(x)| <= 1 on S, for every iterate
     for it in data["iterates"]:
@@ -96,6 +97,42 @@ def test_scalar_c7_closed_form(scalar: tuple[Path, dict]) -> None:
     b, c = co.get(1, 0.0), -co[2]
     assert 0 < s < 1 and (2 - s * b) ** 2 - 4 * (1 - s) * s * c <= 1e-9
     assert c >= 4 - 1e-6  # s (1 - s) <= 1/4: c >= 4 is the exact limit, the set [-0.5, 0.5]
+
+
+def optimal_cost(x: np.ndarray) -> np.ndarray:
+    """The optimal cost of x' = x + u, |u| <= 1, q = x^2, R = 1 (closed form, |x| < 1).
+
+    HJB: u = sat(-V'/2).  LQR (p = 1 + sqrt 2, V = p x^2) holds while |p x| <= 1, i.e. |x| <= x1 = sqrt 2 - 1;
+    beyond, u = -sign(x) and V' (|x| - 1) + x^2 + 1 = 0, so V' = (x^2 + 1) / (1 - |x|) = 2 + ... >= 2 (saturation
+    is optimal) and V = x1 + [-y^2/2 - y - 2 ln(1 - y)] from x1 to |x| (V is C^1 at x1: the verification theorem).
+    """
+    p, x1 = 1 + np.sqrt(2), np.sqrt(2) - 1
+    y = np.abs(x)
+    prim = lambda t: -t * t / 2 - t - 2 * np.log(1 - t)  # noqa: E731
+    return np.where(y <= x1, p * y * y, x1 + prim(np.minimum(y, 0.999999)) - prim(x1))
+
+
+def test_scalar_bound_is_above_the_optimal_cost_and_why_it_loosens(scalar: tuple[Path, dict]) -> None:
+    """Every certified V bounds the cost of its policy, so V >= J* (the closed-form optimal cost) on its S.
+
+    And the acceptance rule (docs/iteration.md): a degree-4 V with V <= V0 = 5/2 x^2 on [-1/2, 1/2] has quadratic
+    coefficient a >= p = 1 + sqrt 2 (J* = p x^2 near 0) and V(0.7) + V(-0.7) <= 2 (2.401 - 0.4704 p) = 2.5306 <
+    2 J*(0.7) = 2.615: no such V bounds the cost on [-0.7, 0.7].  Reaching the issue's set at degree 4 needs a bound
+    looser than V0 somewhere on S0, which is what the final iterate shows.
+    """
+    _, data = scalar
+    assert optimal_cost(np.array([0.7]))[0] == pytest.approx(1.3075, abs=1e-4)
+    assert 2 * (2.401 - 0.4704 * (1 + np.sqrt(2))) < 2 * optimal_cost(np.array([0.7]))[0]
+    for it in data["iterates"]:
+        lo, hi = _interval(it["h"])
+        xs = np.linspace(lo, hi, 2001)
+        V = poly_from_json(it["V"], ("x",), "V").evaluate(xs[:, None])
+        assert np.all(V >= optimal_cost(xs) - 1e-9)
+    V0 = poly_from_json(data["iterates"][0]["V"], ("x",), "V")
+    Vf = poly_from_json(data["iterates"][-1]["V"], ("x",), "V")
+    xs = np.linspace(-0.49, 0.49, 99)[:, None]
+    assert np.max(Vf.evaluate(xs) - V0.evaluate(xs)) > 0
+    assert any("grew from" in n for it in data["iterates"] for n in it.get("notes", []))
 
 
 def _verify_json(tmp: Path, data: dict) -> dict:
@@ -262,7 +299,8 @@ def test_falsifier_samples_the_bounds(scalar: tuple[Path, dict]) -> None:
 def test_step_2_1_on_an_enlarged_set_reaches_past_0_7(tmp_path: Path) -> None:
     """The improvement step of x' = x + u, |u| <= 1 from (V0 = 2.5 x^2, S0 = [-0.5, 0.5]): with the set scaled
     before step 2.1 it certifies candidates (C4, C7) whose safe set contains [-0.7, 0.7] and lies in (-1, 1), with
-    |u| <= 1 there.  (The loop keeps iterate 0: every such candidate's certified int V exceeds int V0 = 5/3.)"""
+    |u| <= 1 there.  (Every such candidate's certified int V exceeds int V0 = 5/3: the loop keeps it as progress of
+    the set, docs/iteration.md.)"""
     from safepi_cli.synthesis import Synthesis
 
     path = tmp_path / "scalar.yaml"

@@ -176,6 +176,9 @@ def saturate(u: Any, bounds: np.ndarray | None) -> Any:
     return ca.fmin(ca.fmax(u, ca.DM(bounds[:, 0])), ca.DM(bounds[:, 1]))
 
 
+QP_TOLS = (1e-10, None)  # Clarabel's gap and feasibility tolerances, tried in turn (None: its defaults)
+
+
 class BoundedQP:
     """The CBF-QP with input bounds at one state, solved by Clarabel (a dense QP with m variables).
 
@@ -204,6 +207,8 @@ class BoundedQP:
             reach = np.where(b > 0, b * hi, np.where(b < 0, b * lo, 0.0))
         best = a + float(np.sum(reach))
         feasible = bool(best >= 0)
+        if feasible and a + float(b @ u_nom) >= 0 and np.all(u_nom >= lo) and np.all(u_nom <= hi):
+            return u_nom.copy(), True  # the unconstrained minimizer is feasible: it is the QP's solution
         fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
         rows = [np.eye(m)[fin_hi], -np.eye(m)[fin_lo]]
         rhs = [hi[fin_hi], -lo[fin_lo]]
@@ -223,17 +228,20 @@ class BoundedQP:
         nz = A.shape[0] - (int((b != 0).sum()) if not feasible else 0)
         if nz:
             cones.append(clarabel.NonnegativeConeT(nz))
-        st = clarabel.DefaultSettings()
-        st.verbose = False
-        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-11
         P = sp.csc_matrix(np.triu(2.0 * self.R))
-        solver = clarabel.DefaultSolver(P, -2.0 * self.R @ u_nom, sp.csc_matrix(A), bb, cones, st)
-        sol = solver.solve()
-        self.solves += 1
-        if str(sol.status) not in ("Solved", "AlmostSolved"):
-            raise SafepiError(f"the CBF-QP filter's QP could not be solved at a = {a:g}, b = {b.tolist()} "
-                              f"(Clarabel: {sol.status})")
-        return np.asarray(sol.x, dtype=float), feasible
+        status = ""
+        for tol in QP_TOLS:  # tight first; Clarabel's defaults when it stalls there
+            st = clarabel.DefaultSettings()
+            st.verbose = False
+            if tol is not None:
+                st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = tol
+            sol = clarabel.DefaultSolver(P, -2.0 * self.R @ u_nom, sp.csc_matrix(A), bb, cones, st).solve()
+            self.solves += 1
+            status = str(sol.status)
+            if status in ("Solved", "AlmostSolved"):
+                return np.asarray(sol.x, dtype=float), feasible
+        raise SafepiError(f"the CBF-QP filter's QP could not be solved at a = {a:g}, b = {b.tolist()} "
+                          f"(Clarabel: {status})")
 
 
 def _qp_callback(qp: BoundedQP) -> Any:

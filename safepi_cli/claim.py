@@ -8,8 +8,9 @@ problem):
 * C5 for every unsafe set, maximizing the strictness ``t`` in ``-h - t - sum s_k p_k in Sigma``
   (a claim need not have a margin; the certificate is written with ``eps_h = t/2 > 0`` and the
   strictness found is reported);
-* C4 with Z a free polynomial; C6 when there is an initial set; C1 and C2 (delta = 0, localized to
-  ``{h >= 0}`` by sigma_P) when a value is claimed.
+* C4 with Z a free polynomial; C6 when there is an initial set; C7 for every side of every bounded input
+  (``input_bounds``: the claimed policy respects its limits on ``{h >= 0}``); C1 and C2 (delta = 0, localized
+  to ``{h >= 0}`` by sigma_P) when a value is claimed.
 
 Every certificate found is then proven by the exact verifier (:func:`safepi_cli.verify.verify_iterate`),
 so nothing rests on the solver; a condition for which no certificate is found is reported as not
@@ -138,6 +139,35 @@ def _c6(problem: Problem, B: Any, h: Poly) -> tuple[CertRecord | None, str]:
     return B.record("C6", cname, "the initial set lies in {h >= 0}", res, cname, mults, {}), ""
 
 
+def _c7(problem: Problem, B: Any, h: Poly, u: list[Poly]) -> tuple[list[CertRecord], list[CertCheck]]:
+    """C7 for every bounded input and side, one SOS program each: ``hi_j - u_j - s h`` (``u_j - lo_j - s h``)
+    SOS with s SOS, the claimed u and h fixed.  Returns the records found and the sides not proven."""
+    from .certificate import C7InputBound
+
+    recs: list[CertRecord] = []
+    missing: list[CertCheck] = []
+    for j, lo, hi in problem.bounded_inputs():
+        uj = AffinePoly.from_poly(u[j])
+        top = max(u[j].degree(), h.degree())
+        top += top % 2
+        for side in C7InputBound.SIDES:
+            cname = C7InputBound.name(j, side)
+            name = problem.inputs[j]
+            text = f"{name}(x) <= {hi:g} on {{h >= 0}}" if side == "hi" else f"{name}(x) >= {lo:g} on {{h >= 0}}"
+            prog = SOSProgram(problem.states)
+            s = B.sos_mult(prog, B.mdeg(top, h.degree()), f"{cname}_s")
+            expr = ((-uj + hi) if side == "hi" else (uj - lo)) - s * h
+            prog.add_sos(expr, cname, B.margin(expr))
+            res = B.solve(prog)
+            if res.ok:
+                recs.append(B.record("C7", cname, f"{text} under the claimed policy", res, cname, {"s": f"{cname}_s"},
+                                     {"input": j, "side": side}))
+            else:
+                missing.append(_not_found("C7", cname, text, f"no SOS multiplier s of degree "
+                                          f"{B.mdeg(top, h.degree())} proves it ({res.status})"))
+    return recs, missing
+
+
 def _c1c2(problem: Problem, B: Any, V: Poly, h: Poly | None, u: list[Poly], F: list[Poly]) -> tuple[list[CertRecord], list[str]]:
     from .synthesis import _sq_norm
 
@@ -218,8 +248,12 @@ def check_claim(problem: Problem, falsify_n: int = 300, seed: int = 0, tier: str
                 missing.append(_not_found("C6", "C6", "the initial set lies in {h >= 0}", msg))
             else:
                 recs.append(rec)
-    elif problem.unsafe:
-        notes.append("no barrier claimed: safety is not checked")
+        if problem.input_bounds and claim.policy:
+            r7, m7 = _c7(problem, B, claim.h, claim.policy)
+            recs += r7
+            missing += m7
+    elif problem.unsafe or problem.input_bounds:
+        notes.append("no barrier claimed: safety and the input bounds (they hold on the safe set) are not checked")
     if claim.V is not None:
         if problem.q is None:
             raise InputError(f"{problem.path}: claim.value needs a running cost (cost.q)")
@@ -244,7 +278,7 @@ def check_claim(problem: Problem, falsify_n: int = 300, seed: int = 0, tier: str
         horizon = float(problem.simulate.get("horizon", 20.0))
         s = subject_from_parts(problem.states, problem.f, problem.g, problem.q, problem.R, claim.policy, claim.h,
                                claim.V, 0.0, [list(S.polys) for S in problem.unsafe], texts, problem.domain,
-                               horizon, "claim")
+                               horizon, "claim", bounds={j: (lo, hi) for j, lo, hi in problem.bounded_inputs()})
         fr = falsify(s, falsify_n, seed)
         ces = fr.counterexamples
         rep.counterexamples = [c.describe(problem.states) for c in ces]

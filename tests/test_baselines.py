@@ -13,7 +13,7 @@ from rich.console import Console
 from test_simulate import const, make_result, quad
 
 from safepi_cli.baselines import lqr_nominal
-from safepi_cli.errors import InputError
+from safepi_cli.errors import InputError, SafepiError
 from safepi_cli.poly import Poly
 from safepi_cli.result import poly_from_json, poly_to_json
 from safepi_cli.simreport import format_baselines, format_table
@@ -284,3 +284,80 @@ def test_optimum_respects_input_bounds() -> None:
     assert np.all(rec.X[:, 0] >= 1.0 - 0.2 * t - 1e-6)
     assert np.abs(rec.U).max() <= 0.2 + 1e-8 and rec.U.min() == pytest.approx(-0.2, abs=1e-8)  # active
     assert rec.J > np.tanh(T) + 0.1  # the unbounded optimum x0^2 tanh(T) is out of reach
+
+
+# --------------------------------------------------------------------------- the CBF-QP as a QP (Clarabel)
+R_COUPLED = np.array([[2.0, 1.0], [1.0, 2.0]])
+
+
+def test_bounded_qp_with_coupled_R_matches_the_kkt_solution() -> None:
+    """min u'Ru, R = [[2, 1], [1, 2]], s.t. u1 + u2 >= 3 (a = -3, b = (1, 1)), u1 <= 1, by hand (KKT):
+
+    without bounds u = 4.5 R^-1 b' = (1.5, 1.5); with u1 <= 1, u1 = 1 and min 2 + 2 u2 + 2 u2^2 s.t. u2 >= 2 gives
+    u = (1, 2), multipliers lam = 10 (2 R u = (8, 10) = lam b' - mu e1), mu = 2 >= 0.  Clipping the unbounded
+    solution would give (1, 1.5), which misses the constraint.  With u2 <= 1.5 too, max b u = 2.5 < 3: infeasible,
+    and the input closest to the constraint is the corner (1, 1.5); with b = (1, 0), u1 = 1 and u2 = argmin
+    2 + 2 u2 + 2 u2^2 = -1/2.
+    """
+    from safepi_cli.baselines import BoundedQP
+
+    inf = np.inf
+    qp = BoundedQP(R_COUPLED, np.array([[-inf, inf], [-inf, inf]]))
+    u, ok = qp.solve(-3.0, np.array([1.0, 1.0]), np.zeros(2))
+    assert ok and np.allclose(u, [1.5, 1.5], atol=1e-8)
+    qp = BoundedQP(R_COUPLED, np.array([[-5.0, 1.0], [-5.0, 5.0]]))
+    u, ok = qp.solve(-3.0, np.array([1.0, 1.0]), np.zeros(2))
+    assert ok and np.allclose(u, [1.0, 2.0], atol=1e-8)
+    u, ok = BoundedQP(R_COUPLED, np.array([[-5.0, 1.0], [-5.0, 1.5]])).solve(-3.0, np.array([1.0, 1.0]), np.zeros(2))
+    assert not ok and np.allclose(u, [1.0, 1.5], atol=1e-8)
+    u, ok = BoundedQP(R_COUPLED, np.array([[-5.0, 1.0], [-5.0, 5.0]])).solve(-3.0, np.array([1.0, 0.0]), np.zeros(2))
+    assert not ok and np.allclose(u, [1.0, -0.5], atol=1e-8)
+
+
+def test_bounded_filter_expression_calls_the_qp() -> None:
+    """The filter as a CasADi expression of the state (MX, the QP inside): x' = u, h = x1 + x2 - 3 + ..., Z = 1.
+
+    At x = 0: a = Z h = -3, b = grad h = (1, 1), u_nom = 0, so the KKT answer above, (1, 2), with u1 <= 1."""
+    import casadi as ca
+
+    from safepi_cli.baselines import cbf_filter
+
+    names = ("x1", "x2")
+    h = Poly(names, [[0, 0], [1, 0], [0, 1], [2, 0]], [-3.0, 1.0, 1.0, 0.5])
+    x = ca.MX.sym("x", 2)
+    flt = cbf_filter(x, ca.MX.zeros(2, 1), ca.MX.eye(2), R_COUPLED, ca.MX.zeros(2, 1), h, Poly.constant(names, 1.0),
+                     1.0, np.array([[-5.0, 1.0], [-5.0, 5.0]]))
+    fn = ca.Function("flt", [x], [flt.u, flt.residual, flt.feasible])
+    u, res, feas = (np.array(v).reshape(-1) for v in fn([0.0, 0.0]))
+    assert np.allclose(u, [1.0, 2.0], atol=1e-8) and abs(res[0]) < 1e-8 and feas[0] == 1.0
+    with pytest.raises(SafepiError, match="MX"):
+        cbf_filter(ca.SX.sym("x", 2), ca.SX.zeros(2, 1), ca.SX.eye(2), R_COUPLED, ca.SX.zeros(2, 1), h, None, 1.0,
+                   np.array([[-5.0, 1.0], [-5.0, 5.0]]))
+
+
+def test_qp_and_closed_form_agree_without_bounds() -> None:
+    """Without bounds the closed form is exact for any SPD R: the QP (infinite bounds) gives the same input."""
+    import casadi as ca
+
+    from safepi_cli.baselines import cbf_filter
+
+    names = ("x1", "x2")
+    h = Poly(names, [[0, 0], [2, 0], [1, 1], [0, 2]], [1.0, -1.0, 0.3, -2.0])
+    f = [Poly(names, [[0, 1]], [1.0]), Poly(names, [[1, 0], [2, 1]], [-1.0, 0.5])]
+    G = [[Poly.constant(names, 1.0), Poly(names, [[1, 0]], [0.4])], [Poly(names, [[0, 1]], [1.0]),
+                                                                    Poly.constant(names, 2.0)]]
+    K = np.array([[3.0, -1.0], [0.5, 2.0]])
+    out = {}
+    for sym, bounds in ((ca.SX, None), (ca.MX, np.full((2, 2), [-np.inf, np.inf]))):
+        x = sym.sym("x", 2)
+        fx = ca.vertcat(*[p.to_casadi(x) for p in f])
+        Gx = ca.vertcat(*[ca.horzcat(*[g.to_casadi(x) for g in row]) for row in G])
+        un = -ca.mtimes(ca.DM(K), x)
+        flt = cbf_filter(x, fx, Gx, R_COUPLED, un, h, Poly.constant(names, 0.5), 1.0, bounds)
+        out[sym.__name__] = ca.Function("u", [x], [flt.u])
+    pts = np.random.default_rng(3).uniform(-1.5, 1.5, size=(40, 2))
+    Us = np.array([np.array(out["SX"](p)).reshape(-1) for p in pts])
+    Uq = np.array([np.array(out["MX"](p)).reshape(-1) for p in pts])
+    un = -pts @ K.T
+    assert np.any(np.abs(Us - un).max(axis=1) > 1e-3)  # the constraint binds at some of the points
+    np.testing.assert_allclose(Uq, Us, atol=1e-7)

@@ -316,3 +316,27 @@ def test_step_2_1_on_an_enlarged_set_reaches_past_0_7(tmp_path: Path) -> None:
     assert {r.name for r in recs} >= {"C4", "C7_0_lo", "C7_0_hi"}
     xs = np.linspace(a, b, 2001)[:, None]
     assert np.abs(u.evaluate(xs)).max() <= 1 + 1e-7
+
+
+@pytest.mark.parametrize(("c", "holds"), [(5.0, True), (2.0, False)])
+def test_claim_checks_the_input_bounds(tmp_path: Path, c: float, holds: bool) -> None:
+    """A claimed u = -2x with barrier h = 1 - c x^2 and |u| <= 1: on S = [-1/sqrt(c), 1/sqrt(c)], max |u| =
+    2 / sqrt(c): 0.894 <= 1 for c = 5 (C7 proven exactly, both sides), 1.414 > 1 for c = 2 (C7 not proven, and
+    the falsifier finds |u| = 1.414 on S)."""
+    from safepi_cli.claim import check_claim
+
+    d = dict(SCALAR, name="scalar_claim", claim={"policy": {"u": "-2*x"}, "barrier": f"1 - {c}*x**2"})
+    del d["initial_policy"]
+    p = tmp_path / "claim.yaml"
+    p.write_text(yaml.safe_dump(d, sort_keys=False))
+    out = check_claim(load_problem(p), falsify_n=200)
+    c7 = {ch.name: ch for ch in out.report.checks if ch.id == "C7"}
+    assert set(c7) == {"C7_0_lo", "C7_0_hi"}
+    assert out.report.ok is holds and all(ch.ok is holds for ch in c7.values())
+    if holds:
+        assert all(ch.tier == "exact" for ch in c7.values())
+        assert any("-1 <= u(x) <= 1 for every x in the safe set" in s for s in out.report.statements)
+    else:
+        ce = [x for x in out.counterexamples if x.cert == "C7"]
+        assert ce and max(abs(x.value) for x in ce) == pytest.approx(2 / np.sqrt(2), rel=1e-2)
+        assert any("NOT proven: the input bound" in s for s in out.report.statements)

@@ -9,6 +9,10 @@ Two convex steps alternate (the product ``sigma * h`` makes the joint problem bi
 - W step (fix u, sigma): find W with the same decrease, ``W - eps |x|^2 in Sigma``, C5 for h = 1 - W
   (every unsafe set outside S) and, once it is feasible, C6 (the initial set inside S); minimize int_Omega W.
 
+With input bounds both steps impose C7 on S (``hi_j - u_j - s h``, ``u_j - lo_j - s h`` SOS): in the u step
+with s variables (h fixed), in the W step with the u step's s fixed (as sigma is), so the policy found respects
+its limits on its region.
+
 Decrease on S gives invariance of S for free: ``dh/dx F - sigma h = -dW/dx F - sigma h`` is SOS plus
 ``eps |x|^2``, which is C4 with Z = -sigma (DESIGN.md 2: Z may be any polynomial). This is the alternation of
 Jarvis-Wilson, Tan & Packard for region-of-attraction enlargement, with the policy as the second block of
@@ -88,6 +92,9 @@ class InitialPolicyStep(BarrierStep):
         sigma = B.sos_mult(prog, sdeg, "sigma", vanish=True)
         expr = expr - sigma * h
         prog.add_sos(expr, "decrease", B.margin(expr))
+        # input bounds: C7 for u = u_ref + u_safe on the region (h fixed: the multipliers are variables)
+        c7 = B.input_bounds(prog, [AffinePoly.from_poly(a) + b for a, b in zip(u_ref, us_aff)], h, h.degree()) \
+            if P.input_bounds else []
         mons = us_aff[0].exps
         M = self.moments((mons[:, None, :] + mons[None, :, :]).reshape(-1, self.n)).reshape(len(mons), len(mons))
         Wm = np.kron(P.R, M)
@@ -99,11 +106,13 @@ class InitialPolicyStep(BarrierStep):
             return _Step(False, res.status, result=res)
         # float leftovers (relative 1e-9) would only raise C2's size: u0 is certified afterwards as it is
         u = [(a + res.value(b)).prune(1e-9, relative=True) for a, b in zip(u_ref, us_aff)]
-        return _Step(True, res.status, values={"u": u, "sigma": _clean(res.value(sigma))}, result=res)
+        return _Step(True, res.status, values={"u": u, "sigma": _clean(res.value(sigma)),
+                                               "s7": B.bound_multipliers(res, c7)}, result=res)
 
     @robust
-    def w_step(self, u: list[Poly], sigma: Poly, contain: bool) -> _Step:
-        """Fix u and sigma; find W (region {1 - W >= 0}) with the decrease, C5 and (``contain``) C6."""
+    def w_step(self, u: list[Poly], sigma: Poly, contain: bool, s7: dict | None = None) -> _Step:
+        """Fix u and sigma; find W (region {1 - W >= 0}) with the decrease, C5, (``contain``) C6 and, with input
+        bounds, C7 with the multipliers ``s7`` of the u step fixed (as sigma is: bilinear otherwise)."""
         B = self.B
         F = self.P.closed_loop(u)
         dW = max(2, self.deg.barrier)
@@ -118,6 +127,8 @@ class InitialPolicyStep(BarrierStep):
         B.avoidance(prog, h, dW)
         if contain:
             B.containment(prog, h, dW)
+        if self.P.input_bounds:
+            B.input_bounds(prog, u, h, dW, fixed=s7 or {})
         wv = prog.coef(W)
         prog.add_le(wv - 1e6)
         prog.add_le(-wv - 1e6)
@@ -133,21 +144,22 @@ class InitialPolicyStep(BarrierStep):
             return _Step(False, res.status, result=res)
         return _Step(True, res.status, values={"W": _clean(res.value(W))}, result=res)
 
-    def seeded_barriers(self, h: Poly, F: list[Poly]) -> list[tuple[Poly, Poly, list]]:
-        """Certified barriers for u0 from the region found: h itself (C4 by a Z step, C5, C6), then the Z/h
-        enlargement of the barrier step. Smallest set first (as :meth:`barrier` returns them)."""
+    def seeded_barriers(self, h: Poly, F: list[Poly], u: list[Poly] | None = None) -> list[tuple[Poly, Poly, list]]:
+        """Certified barriers for u0 from the region found: h itself (C4 by a Z step, C5, C6, and C7 for the
+        policy ``u`` when the inputs are bounded), then the Z/h enlargement of the barrier step. Smallest set
+        first (as :meth:`barrier` returns them)."""
         out: list[tuple[Poly, Poly, list]] = []
-        zs = self.z_step(h, F)
+        zs = self.z_step(h, F, u=u)
         if not zs.ok:
             return out
         fb = self.fixed_barrier_records(h)
         if not fb.ok:
             return out
-        Z = zs.values["Z"]
-        out.append((h, Z, [self.c4_record(zs, "u0")] + fb.records))
+        Z, s7 = zs.values["Z"], zs.values["s7"]
+        out.append((h, Z, self.z_records(zs, "u0") + fb.records))
         area = safe_set_size(h, self.P) or 0.0
         for _ in range(self.o.barrier_rounds):
-            hs = self.h_step(F, Z, h, "u0")
+            hs = self.h_step(F, Z, h, "u0", u=u, s7=s7)
             if not hs.ok:
                 break
             area_new = safe_set_size(hs.values["h"], self.P) or 0.0
@@ -155,10 +167,10 @@ class InitialPolicyStep(BarrierStep):
                 break
             h, area = hs.values["h"], area_new
             out.append((h, Z, hs.records))
-            zs = self.z_step(h, F)
+            zs = self.z_step(h, F, u=u)
             if not zs.ok:
                 break
-            Z = zs.values["Z"]
+            Z, s7 = zs.values["Z"], zs.values["s7"]
         return out
 
     def _initial_points(self) -> np.ndarray | None:
@@ -236,19 +248,19 @@ class InitialPolicyStep(BarrierStep):
                 break
         if u_step is None or not u_step.ok:
             return None, "decrease"
-        u, sigma = u_step.values["u"], u_step.values["sigma"]
+        u, sigma, s7 = u_step.values["u"], u_step.values["sigma"], u_step.values["s7"]
         for r in range(1, ROUNDS + 1):
-            ws = self.w_step(u, sigma, contain=self.P.initial_set is not None)
+            ws = self.w_step(u, sigma, contain=self.P.initial_set is not None, s7=s7)
             if ws.ok:
                 W = ws.values["W"]
                 return InitialPolicy(u, Poly.constant(self.names, 1.0) - W, W, rounds=r), ""
-            grow = self.w_step(u, sigma, contain=False)
+            grow = self.w_step(u, sigma, contain=False, s7=s7)
             if not grow.ok:
                 return None, f"W step {grow.status}"
             us = self.u_step(grow.values["W"], u_lqr, keep_linear)
             if not us.ok:
                 return None, f"u step {us.status}"
-            u, sigma = us.values["u"], us.values["sigma"]
+            u, sigma, s7 = us.values["u"], us.values["sigma"], us.values["s7"]
         return None, ""
 
 

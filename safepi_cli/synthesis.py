@@ -95,10 +95,7 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             self._notes.append("no initial_policy given: started from the LQR policy of the linearization")
         if u0 is not None:
             failure = self._step0(u0)
-            if failure is not None and (source == "lqr" or mode == "auto-if-needed") and _bounded(self.P):
-                failure.suggestion = ((failure.suggestion + "; ") if failure.suggestion else "") + (
-                    "the SOS synthesis of an initial policy does not handle input_bounds yet: give a policy within them")
-            elif failure is not None and (source == "lqr" or mode == "auto-if-needed"):
+            if failure is not None and (source == "lqr" or mode == "auto-if-needed"):
                 what = "the LQR policy of the linearization" if source == "lqr" else "the given initial policy"
                 self._notes.append(f"{what} cannot be certified ({_short(failure)}): replaced by an initial "
                                    "policy synthesized by SOS (initial_policy: auto)")
@@ -155,10 +152,6 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
     def _auto_initial(self) -> InfeasibleError | None:
         """Synthesize u0 by SOS (initial_policy.py), then certify it by step 0 from the region it was found on."""
         t0 = time.perf_counter()
-        if _bounded(self.P):
-            return InfeasibleError("initial_policy: auto cannot be used with input_bounds yet (the SOS synthesis of u0 "
-                                   "does not impose C7)", condition="C7",
-                                   suggestion="give an initial_policy that respects the input bounds")
         try:
             u_lqr, P_lqr = lqr(self.P)
             ip = self.synthesize_initial(u_lqr, P_lqr)
@@ -176,15 +169,17 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
         note = (f"initial policy synthesized by SOS ({ip.method}, {ip.rounds} round(s)): u0 = "
                 f"[{', '.join(u.to_string(4) for u in ux)}]; region of decrease found: {region}"
                 + (f" (size {size:.4g})" if size is not None else "")
-                + "".join(f"; {n}" for n in ip.notes) + "; iterate 0 certifies u0 (C1-C6, exactly) on its safe set")
+                + "".join(f"; {n}" for n in ip.notes)
+                + f"; iterate 0 certifies u0 (C1-C{7 if _bounded(self.P) else 6}, exactly) on its safe set")
         self._notes.append(note)
         was_trivial = self.trivial
         self.trivial = False  # the region found is the set on which u0 is certified
-        cands = self.seeded_barriers(ip.h, F)
+        cands = self.seeded_barriers(ip.h, F, ip.policy)
         if not cands:
             self.trivial = was_trivial
-            return InfeasibleError("the synthesized initial policy's region could not be certified (C4/C5/C6)",
-                                   condition="C4/C5/C6", suggestion="raise degrees.barrier or degrees.safe_input")
+            conds = "C4/C5/C6" + ("/C7" if _bounded(self.P) else "")
+            return InfeasibleError(f"the synthesized initial policy's region could not be certified ({conds})",
+                                   condition=conds, suggestion="raise degrees.barrier or degrees.safe_input")
         failure = self._certify_initial(ip.policy, bcands=cands, note=note)
         if failure is not None:
             self.trivial = was_trivial

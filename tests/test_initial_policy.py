@@ -175,16 +175,3 @@ def test_region_is_reported_in_the_problems_own_states() -> None:
     hz = Poly(("x1", "x2"), np.array([[0, 0], [2, 0], [0, 2]]), np.array([1.0, -1.0, -1.0]))
     hx = _in_x(hz, prob)
     assert hx.coefficient([2, 0]) == -0.25 and hx.coefficient([0, 2]) == -1.0 and hx.coefficient([0, 0]) == 1.0
-
-
-def test_auto_refuses_input_bounds_clearly() -> None:
-    """The synthesis does not impose input bounds (C7): with bounds it says so instead of producing a rejected u0."""
-    from safepi_cli.synthesis import Synthesis
-
-    d = json.loads(json.dumps(CUBIC))
-    d["initial_policy"] = "auto"
-    prob = parse_problem(d, "c", "c")
-    prob.input_bounds = {"u": (-1.0, 1.0)}
-    res = Synthesis(prob).run()
-    assert res.status == "failed" and not res.iterates
-    assert "input_bounds" in res.message and res.failure.condition == "C7"

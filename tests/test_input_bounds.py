@@ -340,3 +340,24 @@ def test_claim_checks_the_input_bounds(tmp_path: Path, c: float, holds: bool) ->
         ce = [x for x in out.counterexamples if x.cert == "C7"]
         assert ce and max(abs(x.value) for x in ce) == pytest.approx(2 / np.sqrt(2), rel=1e-2)
         assert any("NOT proven: the input bound" in s for s in out.report.statements)
+
+
+def test_auto_initial_policy_respects_the_bounds(tmp_path: Path) -> None:
+    """initial_policy: auto on x' = x + u, |u| <= 1: the V-u alternation imposes C7 in its u step (and, with the
+    multipliers fixed, in its W step), so the synthesized u0 respects |u| <= 1 on its region.  Iterate 0 proves
+    it exactly (C7, both sides), the set lies in (-1, 1) (no controlled invariant set reaches 1), and sampling
+    agrees.  The alternation starts from LQR, u = -(1 + sqrt 2) x, kept as u0's linear part."""
+    d = dict(SCALAR, name="scalar_auto", initial_policy="auto")
+    path, data = _solve(tmp_path, d)
+    assert data["status"] == "certified" and verify_result(data, result_path=path).ok
+    it0 = data["iterates"][0]
+    u0 = poly_from_json(it0["policy"][0], ("x",), "u")
+    assert u0.coefficient([1]) == pytest.approx(-(1 + np.sqrt(2)), abs=1e-6)
+    rep = verify_result(data, result_path=path)
+    c7 = {c.name: c for c in rep.checks if c.id == "C7" and c.iterate == 0}
+    assert set(c7) == {"C7_0_lo", "C7_0_hi"} and all(c.tier == "exact" for c in c7.values())
+    lo, hi = _interval(it0["h"])
+    assert -1 < lo < 0 < hi < 1
+    xs = np.linspace(lo, hi, 4001)[:, None]
+    assert np.abs(u0.evaluate(xs)).max() <= 1 + 1e-9
+    assert any("synthesized by SOS" in n and "C1-C7" in n for n in data["notes"] + it0.get("notes", []))

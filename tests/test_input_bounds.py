@@ -361,3 +361,33 @@ def test_auto_initial_policy_respects_the_bounds(tmp_path: Path) -> None:
     xs = np.linspace(lo, hi, 4001)[:, None]
     assert np.abs(u0.evaluate(xs)).max() <= 1 + 1e-9
     assert any("synthesized by SOS" in n and "C1-C7" in n for n in data["notes"] + it0.get("notes", []))
+
+
+def test_c3_on_both_safe_sets_is_rebuilt_from_the_previous_iterate(scalar: tuple[Path, dict], tmp_path: Path) -> None:
+    """C3 = V_prev - V - sigma_M h - sigma_N h_prev: proven exactly, claimed on both safe sets; the verifier takes
+    h_prev from the iterate before (100 h_prev has the same set but another polynomial: with the stored sigma_N
+    = 1.18 x^2 the x^2 coefficient of C3 turns negative, so C3 fails); the claim printed follows the multipliers
+    the file carries (without sigma_N: on {h >= 0}, here also provable), never the file's text."""
+    from safepi_cli.result import problem_data
+    from safepi_cli.verify import verify_iterate
+
+    path, data = scalar
+    its = data["iterates"]
+    k = next(i for i, it in enumerate(its) if any(c["id"] == "C3" and "sigma_N" in c["multipliers"]
+                                                  for c in it["certificates"]))
+    rep = verify_result(data, result_path=path)
+    c3 = next(c for c in rep.checks if c.id == "C3" and c.iterate == its[k]["index"])
+    assert c3.ok and c3.tier == "exact" and "h_prev >= 0" in c3.claim
+    assert any("V <= V_prev on {h >= 0, h_prev >= 0}" in s for s in rep.statements)
+    pd = problem_data(data["problem"])
+    prev = copy.deepcopy(its[k - 1])
+    prev["h"]["coefficients"] = [100 * c for c in prev["h"]["coefficients"]]
+    bad = {c.name: c.ok for c in verify_iterate(pd, its[k], prev)}
+    assert bad["C3"] is False and bad["C2"] is True
+    d = copy.deepcopy(data)
+    c = next(c for c in d["iterates"][k]["certificates"] if c["id"] == "C3")
+    del c["multipliers"]["sigma_N"]
+    c["claim"] = "V <= V_prev on {h >= 0, h_prev >= 0} (the new and the previous safe set)"
+    rep = _verify_json(path.parent, d)
+    c3 = next(c for c in rep["checks"] if c["id"] == "C3")
+    assert c3["claim"] == "V <= V_prev on {h >= 0}"

@@ -361,3 +361,29 @@ def test_qp_and_closed_form_agree_without_bounds() -> None:
     un = -pts @ K.T
     assert np.any(np.abs(Us - un).max(axis=1) > 1e-3)  # the constraint binds at some of the points
     np.testing.assert_allclose(Uq, Us, atol=1e-7)
+
+
+def test_bounded_filter_with_coupled_R_runs_and_keeps_the_set() -> None:
+    """x' = x + u (2 inputs, G = I), R = [[2, 1], [1, 2]], |u_j| <= 1, h = 1 - |x|^2, Z = 1: the filter's
+    constraint -2 x'(x + u) + h >= 0 holds at u = -x, which is admissible on S (|x_j| <= 1), so the QP is feasible
+    on S.  The nominal u = x / 2 leaves S (x' = 1.5 x); behind the filter it keeps h >= 0 and |u_j| <= 1, with the
+    QP binding on the way (a coupled R raised an error before the QP)."""
+    names, inputs = ("x1", "x2"), ("u1", "u2")
+    one, zero = const(names, 1.0), Poly.zero(names)
+    f = [Poly(names, [[1, 0]], [1.0]), Poly(names, [[0, 1]], [1.0])]
+    h = Poly(names, [[0, 0], [2, 0], [0, 2]], [1.0, -1.0, -1.0])
+    data = make_result(names, inputs, f, [[one, zero], [zero, one]], quad(names, np.eye(2)), R_COUPLED,
+                       [Poly(names, [[1, 0]], [-1.0]), Poly(names, [[0, 1]], [-1.0])], h, quad(names, np.eye(2)),
+                       domain=[[-1.0, 1.0], [-1.0, 1.0]],
+                       simulate={"horizon": 3.0, "steps": 150, "initial_states": [[0.5, 0.2], [-0.3, 0.6]],
+                                 "nominal": {"u1": "0.5*x1", "u2": "0.5*x2"}})
+    data["iterates"][0]["Z"] = poly_to_json(Poly.constant(names, 1.0))
+    data["problem"]["input_bounds"] = {"u1": [-1.0, 1.0], "u2": [-1.0, 1.0]}
+    sim = simulate_result(data, optimum=False, unconstrained=False)
+    runs = [r for r in sim["runs"] if r["controller"] == "nominal_cbf"]
+    raw = [r for r in sim["runs"] if r["controller"] == "nominal"]
+    assert len(runs) == len(raw) == 2 and all(r["h_min"] < -0.5 for r in raw)
+    for r in runs:
+        assert r["outcome"] == "ok" and r["qp_infeasible_steps"] == 0 and r["h_min"] >= -1e-7
+        assert max(r["input_ratio"]) <= 1 + 1e-7 and r["filter_min_residual"] >= -1e-7
+        assert r["intervention"] > 1e-3  # the QP bound the input

@@ -23,7 +23,7 @@ from .formulation import _Builder, _sq_norm, _Step, describe, robust, suggestion
 from .improvement_step import ImprovementStep
 from .initial_policy import InitialPolicyStep
 from .poly import Poly, linear_part
-from .safe_set import quadratic_part, safe_set_measure, safe_set_size, view_box  # noqa: F401 - re-exported
+from .safe_set import growth, quadratic_part, safe_set_measure, safe_set_size, view_box  # noqa: F401 - re-exported
 from .spec import Problem
 
 Progress = Callable[[dict[str, Any]], None]
@@ -95,10 +95,7 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             self._notes.append("no initial_policy given: started from the LQR policy of the linearization")
         if u0 is not None:
             failure = self._step0(u0)
-            if failure is not None and (source == "lqr" or mode == "auto-if-needed") and _bounded(self.P):
-                failure.suggestion = ((failure.suggestion + "; ") if failure.suggestion else "") + (
-                    "the SOS synthesis of an initial policy does not handle input_bounds yet: give a policy within them")
-            elif failure is not None and (source == "lqr" or mode == "auto-if-needed"):
+            if failure is not None and (source == "lqr" or mode == "auto-if-needed"):
                 what = "the LQR policy of the linearization" if source == "lqr" else "the given initial policy"
                 self._notes.append(f"{what} cannot be certified ({_short(failure)}): replaced by an initial "
                                    "policy synthesized by SOS (initial_policy: auto)")
@@ -120,7 +117,7 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             if it is None:
                 message = f"converged after {i - 1} iterations ({self._stop_reason})"
                 break
-            if abs(prev.int_V - it.int_V) <= self.o.tolerance * abs(prev.int_V):
+            if abs(prev.int_V - it.int_V) <= self.o.tolerance * abs(prev.int_V) and not _grew(prev, it, self.o.tolerance):
                 message = f"converged after {i} iterations (relative change of int V below {self.o.tolerance:g})"
                 break
         if self._iterates[-1].delta > 0:
@@ -155,10 +152,6 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
     def _auto_initial(self) -> InfeasibleError | None:
         """Synthesize u0 by SOS (initial_policy.py), then certify it by step 0 from the region it was found on."""
         t0 = time.perf_counter()
-        if _bounded(self.P):
-            return InfeasibleError("initial_policy: auto cannot be used with input_bounds yet (the SOS synthesis of u0 "
-                                   "does not impose C7)", condition="C7",
-                                   suggestion="give an initial_policy that respects the input bounds")
         try:
             u_lqr, P_lqr = lqr(self.P)
             ip = self.synthesize_initial(u_lqr, P_lqr)
@@ -176,15 +169,17 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
         note = (f"initial policy synthesized by SOS ({ip.method}, {ip.rounds} round(s)): u0 = "
                 f"[{', '.join(u.to_string(4) for u in ux)}]; region of decrease found: {region}"
                 + (f" (size {size:.4g})" if size is not None else "")
-                + "".join(f"; {n}" for n in ip.notes) + "; iterate 0 certifies u0 (C1-C6, exactly) on its safe set")
+                + "".join(f"; {n}" for n in ip.notes)
+                + f"; iterate 0 certifies u0 (C1-C{7 if _bounded(self.P) else 6}, exactly) on its safe set")
         self._notes.append(note)
         was_trivial = self.trivial
         self.trivial = False  # the region found is the set on which u0 is certified
-        cands = self.seeded_barriers(ip.h, F)
+        cands = self.seeded_barriers(ip.h, F, ip.policy)
         if not cands:
             self.trivial = was_trivial
-            return InfeasibleError("the synthesized initial policy's region could not be certified (C4/C5/C6)",
-                                   condition="C4/C5/C6", suggestion="raise degrees.barrier or degrees.safe_input")
+            conds = "C4/C5/C6" + ("/C7" if _bounded(self.P) else "")
+            return InfeasibleError(f"the synthesized initial policy's region could not be certified ({conds})",
+                                   condition=conds, suggestion="raise degrees.barrier or degrees.safe_input")
         failure = self._certify_initial(ip.policy, bcands=cands, note=note)
         if failure is not None:
             self.trivial = was_trivial
@@ -278,6 +273,23 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
         return InfeasibleError(f"C2 (performance) fails for the initial policy even with delta > 0: {cause}",
                                condition="C2", suggestion=suggestion(last, "degrees.value (and the multiplier degree)"))
 
+    def _set_progress(self, prev: Iterate, h: Poly, V: Poly, ev: _Step) -> str | None:
+        """Acceptance rule 2 (docs/iteration.md): with input bounds, a candidate whose int V is larger is still
+        progress when it certifies a cost bound (delta = 0) on a safe set that contains the previous one and is
+        larger.  Returns the note that says so (with how much looser the bound got on the previous set), or None."""
+        if not _bounded(self.P) or ev.values["delta"] > 0 or prev.delta > 0:
+            return None
+        g = growth(prev.h, h, prev.V, V, self.P)
+        if not g.grew:
+            return None
+        c3 = next((r for r in ev.records if r.kind == "C3"), None)
+        bound = ("V <= V_prev where both are proven (C3)" if c3 is not None else
+                 f"C3 not provable: V exceeds V_prev by up to {g.looser:.3g} on the previous set (sampled); the "
+                 "previous iterate keeps its tighter bound there")
+        return (f"the certified safe set grew from {g.size_prev:.4g} to {g.size_new:.4g} (it contains the previous "
+                f"one at every sample) while int V rose from {prev.int_V:.6g} to {self.int_box(V):.6g}: kept as "
+                f"progress of the set; {bound}")
+
     def _iteration(self, i: int, prev: Iterate) -> Iterate | None:
         """Steps 1-2 once: improvement candidates, then the evaluation of the first that certifies.
 
@@ -305,7 +317,7 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
         last: _Step | None = None
         rejected = False
         for (u, us, hc, Zc, recs, inter), relax in attempts:
-            ev = self.evaluate_monotone(u, hc, V, allow_delta=relax)
+            ev = self.evaluate_monotone(u, hc, V, allow_delta=relax, h_prev=h)
             last = ev
             if not ev.ok:
                 continue
@@ -316,9 +328,12 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             Vn = ev.values["V"]
             int_new = self.int_box(Vn)
             if int_new > prev.int_V and ev.values["delta"] <= prev.delta:
-                # no improvement (C3 had to be dropped and the bound got worse): keep prev
-                self._stop_reason = f"iteration {i} did not improve int V"
-                return None
+                # int V did not improve: progress only if the certified set grew (docs/iteration.md)
+                note = self._set_progress(prev, hc, Vn, ev)
+                if note is None:
+                    self._stop_reason = f"iteration {i} did not improve int V"
+                    return None
+                ev.values.setdefault("notes", []).append(note)
             if ev.values["delta"] > 0 and prev.delta == 0:
                 self._stop_reason = f"iteration {i} would need delta > 0: kept the last iterate with a cost bound"
                 return None
@@ -344,6 +359,12 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
             f"iteration {i}: policy evaluation failed even with delta > 0 ({cause}); "
             f"kept the {len(self._iterates)} certified iterate(s)",
             condition="C2", suggestion=suggestion(last, "degrees.value"))
+
+
+def _grew(prev: Iterate, it: Iterate, tol: float) -> bool:
+    """Whether the safe set grew by more than the relative tolerance (finite sizes only)."""
+    a, b = prev.safe_area, it.safe_area
+    return a is not None and b is not None and 0 < a < float("inf") and b > a * (1 + tol) and b < float("inf")
 
 
 def _bounded(problem: Problem) -> bool:

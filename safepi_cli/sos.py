@@ -4,7 +4,8 @@ This module knows nothing of control.  A polynomial whose coefficients are affin
 in decision variables is an :class:`AffinePoly` (a constant vector plus one sparse
 matrix per decision block).  ``p is SOS`` becomes ONE PSD Gram block ``Q`` on a
 Newton-polytope-pruned monomial basis ``m`` and ONE vectorized sparse equality
-``A vec(Q) = coef(p)``.  The program is assembled into one sparse conic problem and handed
+``A vec(Q) = coef(p)``. Polynomial algebra works on COO triplets (:mod:`safepi_cli.affine`); what repeats
+between programs (Gram maps, triangle layouts, sparse patterns) is built once (:mod:`safepi_cli.structure`).  The program is assembled into one sparse conic problem and handed
 to Clarabel directly (cvxpy's canonicalization cost ~40 ms per program, more than the solve on
 small SOS programs); SCS and MOSEK go through cvxpy, imported lazily.
 """
@@ -12,6 +13,7 @@ small SOS programs); SCS and MOSEK go through cvxpy, imported lazily.
 from __future__ import annotations
 
 import math
+import queue
 import threading
 import time
 import warnings
@@ -21,8 +23,14 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from . import structure
+from .affine import AffinePoly, Coo, LinForm, _lift, _unique_rows
 from .facial import Reduction, reduce_program
-from .poly import Poly, combine_terms, graded_order, monomials_of_degree, unique_monomials
+from .poly import Poly, combine_terms, graded_order, monomials_of_degree
+from .structure import gram_map, gram_pairs
+
+__all__ = ["AffinePoly", "GramRecord", "LinForm", "SOSProgram", "SOSResult", "gram_map", "gram_poly", "newton_basis",
+           "project_gram_float"]
 
 #: forced zeros and diagonal facial reduction before every solve (a program may opt out)
 REDUCE_BY_DEFAULT = True
@@ -51,126 +59,6 @@ _CVXPY_STATUS = {
 }
 
 SOLVED = ("optimal", "optimal_inaccurate")
-
-
-def _unique_rows(exps: np.ndarray, nvars: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted unique exponent rows and, for every input row, its index among them."""
-    return unique_monomials(np.asarray(exps, dtype=np.int64).reshape(-1, nvars))
-
-
-@dataclass
-class AffinePoly:
-    """``p(x) = sum_i (const_i + sum_k lin_k[i, :] @ vec(var_k)) x^exps_i``.
-
-    Attributes
-    ----------
-    names : tuple of str
-        Variable names.
-    exps : ndarray, shape (N, n)
-        Sorted unique exponents.
-    const : ndarray, shape (N,)
-        The part that does not depend on decision variables.
-    lin : dict of int to scipy.sparse matrix (N x size_k)
-        The linear part, per decision block id.
-    """
-
-    names: tuple[str, ...]
-    exps: np.ndarray
-    const: np.ndarray
-    lin: dict[int, sp.csr_matrix] = field(default_factory=dict)
-
-    @classmethod
-    def from_poly(cls, p: Poly) -> AffinePoly:
-        return cls(p.names, p.exps.copy(), p.coefs.astype(float).copy(), {})
-
-    @property
-    def nvars(self) -> int:
-        return len(self.names)
-
-    def _remap(self, src: np.ndarray, dst_exps: np.ndarray, weights: np.ndarray) -> AffinePoly:
-        """Send row ``src[t]`` with weight ``weights[t]`` to monomial ``dst_exps[t]``."""
-        uniq, inv = _unique_rows(dst_exps, self.nvars)
-        T = sp.csr_matrix((weights, (inv, src)), shape=(uniq.shape[0], self.exps.shape[0]))
-        return AffinePoly(self.names, uniq, T @ self.const, {k: (T @ M).tocsr() for k, M in self.lin.items()})
-
-    def __add__(self, other: AffinePoly | Poly | float) -> AffinePoly:
-        o = _lift(other, self.names)
-        exps = np.vstack([self.exps, o.exps])
-        uniq, inv = _unique_rows(exps, self.nvars)
-        n1 = self.exps.shape[0]
-        T1 = sp.csr_matrix((np.ones(n1), (inv[:n1], np.arange(n1))), shape=(uniq.shape[0], n1))
-        n2 = o.exps.shape[0]
-        T2 = sp.csr_matrix((np.ones(n2), (inv[n1:], np.arange(n2))), shape=(uniq.shape[0], n2))
-        lin: dict[int, sp.csr_matrix] = {}
-        for k in set(self.lin) | set(o.lin):
-            parts = []
-            if k in self.lin:
-                parts.append(T1 @ self.lin[k])
-            if k in o.lin:
-                parts.append(T2 @ o.lin[k])
-            lin[k] = sum(parts[1:], parts[0]).tocsr()
-        return AffinePoly(self.names, uniq, T1 @ self.const + T2 @ o.const, lin)
-
-    __radd__ = __add__
-
-    def __neg__(self) -> AffinePoly:
-        return self * -1.0
-
-    def __sub__(self, other: AffinePoly | Poly | float) -> AffinePoly:
-        return self + (-_lift(other, self.names))
-
-    def __rsub__(self, other: AffinePoly | Poly | float) -> AffinePoly:
-        return _lift(other, self.names) + (-self)
-
-    def __mul__(self, other: Poly | float) -> AffinePoly:
-        if isinstance(other, AffinePoly):
-            raise TypeError("the product of two decision polynomials is not affine")
-        if not isinstance(other, Poly):
-            c = float(other)
-            return AffinePoly(self.names, self.exps, self.const * c, {k: M * c for k, M in self.lin.items()})
-        q = other.to_float() if other.is_exact else other
-        N, K = self.exps.shape[0], q.nterms
-        src = np.repeat(np.arange(N), K)
-        dst = (self.exps[:, None, :] + q.exps[None, :, :]).reshape(-1, self.nvars)
-        w = np.tile(q.coefs, N)
-        return self._remap(src, dst, w)
-
-    __rmul__ = __mul__
-
-    def diff(self, j: int) -> AffinePoly:
-        mask = self.exps[:, j] > 0
-        src = np.nonzero(mask)[0]
-        dst = self.exps[mask].copy()
-        w = dst[:, j].astype(float)
-        dst[:, j] -= 1
-        return self._remap(src, dst, w)
-
-    def lie(self, field_: list[Poly]) -> AffinePoly:
-        """``dp/dx . field`` for a fixed polynomial vector field."""
-        acc = AffinePoly.from_poly(Poly.zero(self.names))
-        for j, fj in enumerate(field_):
-            if fj.nterms:
-                acc = acc + self.diff(j) * fj
-        return acc
-
-    def support_mask(self, tol: float = 0.0) -> np.ndarray:
-        """Rows that can be nonzero (a nonzero constant or any linear dependence)."""
-        mask = np.abs(self.const) > tol
-        for M in self.lin.values():
-            mask |= np.asarray(abs(M).sum(axis=1)).reshape(-1) > 0
-        return mask
-
-    def degree(self) -> int:
-        m = self.support_mask()
-        return int(self.exps[m].sum(axis=1).max()) if m.any() else -1
-
-
-def _lift(p: AffinePoly | Poly | float, names: tuple[str, ...]) -> AffinePoly:
-    if isinstance(p, AffinePoly):
-        return p
-    if isinstance(p, Poly):
-        return AffinePoly.from_poly(p)
-    return AffinePoly.from_poly(Poly.constant(names, float(p)))
 
 
 # ---------------------------------------------------------------- Gram bases
@@ -210,7 +98,7 @@ def _midpoint_test(support: np.ndarray, targets: np.ndarray) -> np.ndarray:
 
 
 def newton_basis(support: np.ndarray, nvars: int) -> np.ndarray:
-    """Gram basis for a polynomial with the given (possible) support.
+    """Gram basis for a polynomial with the given (possible) support (cached by the support: a pure function).
 
     Monomials of degree ``ceil(mindeg/2) .. floor(maxdeg/2)`` whose double lies in the
     Newton polytope of the support, then iteratively without monomials whose diagonal
@@ -220,6 +108,10 @@ def newton_basis(support: np.ndarray, nvars: int) -> np.ndarray:
     support = np.asarray(support, dtype=np.int64).reshape(-1, nvars)
     if support.shape[0] == 0:
         return np.zeros((0, nvars), dtype=np.int64)
+    return structure.cached("newton", structure.array_key(support), lambda: _newton_basis(support, nvars)).copy()
+
+
+def _newton_basis(support: np.ndarray, nvars: int) -> np.ndarray:
     degs = support.sum(axis=1)
     cand = monomials_of_degree(nvars, math.ceil(degs.min() / 2), int(degs.max()) // 2)
     lo, hi = support.min(axis=0), support.max(axis=0)
@@ -248,15 +140,6 @@ def newton_basis(support: np.ndarray, nvars: int) -> np.ndarray:
             break
         basis = np.delete(basis, drop, axis=0)
     return basis
-
-
-def gram_map(basis: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
-    """Monomials of ``m' Q m`` and the sparse map ``A`` with ``coef = A @ vec(Q)`` (column-major vec)."""
-    k, n = basis.shape
-    pairs = (basis[:, None, :] + basis[None, :, :]).transpose(1, 0, 2).reshape(-1, n)  # index i + j*k
-    uniq, inv = _unique_rows(pairs, n)
-    A = sp.csr_matrix((np.ones(k * k), (inv, np.arange(k * k))), shape=(uniq.shape[0], k * k))
-    return uniq, A
 
 
 # ---------------------------------------------------------------- records
@@ -306,9 +189,7 @@ class SOSResult:
 
     def value(self, p: AffinePoly) -> Poly:
         """The polynomial ``p`` at the solution."""
-        c = p.const.astype(float).copy()
-        for k, M in p.lin.items():
-            c = c + M @ self.values[k]
+        c = p.const.astype(float) + p.lin.apply(self.values, p.exps.shape[0])
         return Poly(p.names, p.exps, c)
 
     def scalar(self, p: AffinePoly) -> float:
@@ -328,93 +209,41 @@ class _SOSConstraint:
 # ---------------------------------------------------------------- linear forms and the program
 
 
-@dataclass
-class LinForm:
-    """Rows ``const + sum_k lin_k @ vec(block_k)`` — affine functions of the decision variables.
-
-    The same representation as an :class:`AffinePoly`'s coefficients, without the monomials; the
-    program assembles all of them into one sparse conic problem (no modelling layer in between).
-    """
-
-    const: np.ndarray
-    lin: dict[int, sp.csr_matrix] = field(default_factory=dict)
-
-    __array_ufunc__ = None  # ``ndarray @ LinForm`` and ``float64 * LinForm`` defer to the methods below
-
-    @property
-    def rows(self) -> int:
-        return int(self.const.shape[0])
-
-    def __getitem__(self, idx: Any) -> LinForm:
-        rows = np.arange(self.rows)[idx]
-        rows = np.atleast_1d(rows)
-        return LinForm(self.const[rows], {k: M[rows] for k, M in self.lin.items()})
-
-    def __rmatmul__(self, W: Any) -> LinForm:
-        W = sp.csr_matrix(W) if sp.issparse(W) else sp.csr_matrix(np.atleast_2d(np.asarray(W, dtype=float)))
-        return LinForm(W @ self.const, {k: (W @ M).tocsr() for k, M in self.lin.items()})
-
-    def __mul__(self, c: float) -> LinForm:
-        return LinForm(self.const * float(c), {k: M * float(c) for k, M in self.lin.items()})
-
-    __rmul__ = __mul__
-
-    def __truediv__(self, c: float) -> LinForm:
-        return self * (1.0 / float(c))
-
-    def __neg__(self) -> LinForm:
-        return self * -1.0
-
-    def __add__(self, other: LinForm | float | np.ndarray) -> LinForm:
-        if not isinstance(other, LinForm):
-            c = np.asarray(other, dtype=float)
-            if c.ndim and c.shape != self.const.shape:
-                raise ValueError(f"cannot add {c.shape[0]} constants to a form of {self.rows} rows")
-            return LinForm(self.const + c, dict(self.lin))
-        if other.rows != self.rows:
-            raise ValueError(f"cannot add forms of {self.rows} and {other.rows} rows")
-        lin = dict(self.lin)
-        for k, M in other.lin.items():
-            lin[k] = (lin[k] + M).tocsr() if k in lin else M
-        return LinForm(self.const + other.const, lin)
-
-    __radd__ = __add__
-
-    def __sub__(self, other: LinForm | float | np.ndarray) -> LinForm:
-        return self + (-other if isinstance(other, LinForm) else -np.asarray(other, dtype=float))
-
-    @staticmethod
-    def stack(forms: list[LinForm]) -> LinForm:
-        const = np.concatenate([f.const for f in forms])
-        lin: dict[int, sp.csr_matrix] = {}
-        for k in {k for f in forms for k in f.lin}:
-            ncol = next(f.lin[k].shape[1] for f in forms if k in f.lin)
-            parts = [f.lin[k] if k in f.lin else sp.csr_matrix((f.rows, ncol)) for f in forms]
-            lin[k] = sp.vstack(parts).tocsr()
-        return LinForm(const, lin)
-
-
 def _tri_index(k: int) -> tuple[np.ndarray, np.ndarray]:
     """Upper-triangle (i <= j) entries in column-major order: Clarabel's PSDTriangleCone layout."""
-    cols = np.concatenate([np.full(j + 1, j) for j in range(k)]) if k else np.zeros(0, dtype=int)
-    rows = np.concatenate([np.arange(j + 1) for j in range(k)]) if k else np.zeros(0, dtype=int)
-    return rows, cols
+    return structure.tri_index(k)
 
 
 def _sym_map(k: int, off_diagonal: float) -> sp.csr_matrix:
     """``vec(Q) = T t`` for a symmetric Q from its upper triangle t (column-major), off-diagonals times a factor."""
-    r, c = _tri_index(k)
-    t = np.arange(r.size)
-    off = r != c
-    rows = np.concatenate([r + c * k, (c + r * k)[off]])
-    cols = np.concatenate([t, t[off]])
-    vals = np.where(np.concatenate([off, off[off]]), off_diagonal, 1.0)
-    return sp.csr_matrix((vals, (rows, cols)), shape=(k * k, r.size))
+    return structure.sym_map(k, off_diagonal)
 
 
-def _vec_to_tri(k: int) -> sp.csr_matrix:
-    """``vec(Q) = T t`` for a symmetric Q held as its upper triangle t."""
-    return _sym_map(k, 1.0)
+@dataclass(frozen=True)
+class _Layout:
+    """Where each decision block lives in the solver's vector x.
+
+    ``flat[base[b] + c]`` is the column of x holding entry ``c`` of block ``b`` (for a PSD block, entry
+    ``i + j k`` of vec(Q) maps to its upper-triangle position; ``-1``: a row or column the reduction removed).
+    """
+
+    offsets: list[int]
+    widths: list[int]
+    base: np.ndarray
+    flat: np.ndarray
+    n: int
+
+    def columns(self, lin: Coo) -> np.ndarray:
+        return self.flat[self.base[lin.blk] + lin.col]
+
+    def block_values(self, b: int, x: np.ndarray, size: int) -> np.ndarray:
+        """vec(block b) from x (zeros where the reduction removed entries)."""
+        cols = self.flat[self.base[b]: self.base[b] + size]
+        out = np.zeros(size)
+        ok = cols >= 0
+        out[ok] = x[cols[ok]]
+        return out
+
 
 
 class SOSProgram:
@@ -460,20 +289,21 @@ class SOSProgram:
 
     def coef(self, p: AffinePoly) -> LinForm:
         """The coefficient vector of ``p`` as a linear form (rows in ``p.exps`` order)."""
-        return LinForm(np.asarray(p.const, dtype=float), dict(p.lin))
+        return LinForm(np.asarray(p.const, dtype=float), p.lin)
 
     def new_poly(self, monomials: np.ndarray, name: str = "") -> AffinePoly:
         """A polynomial with free coefficients on the given monomials."""
         mons = np.asarray(monomials, dtype=np.int64).reshape(-1, len(self.names))
         mons = mons[graded_order(mons)]
         k = self._block("vec", mons.shape[0])
-        return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), {k: sp.identity(mons.shape[0], format="csr")})
+        ids = np.arange(mons.shape[0])
+        return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), Coo.block(k, ids, ids, np.ones(ids.size)))
 
     def new_scalar(self, name: str = "", nonneg: bool = False) -> AffinePoly:
         """A scalar decision variable as a constant polynomial."""
         k = self._block("vec", 1)
         p = AffinePoly(self.names, np.zeros((1, len(self.names)), dtype=np.int64), np.zeros(1),
-                       {k: sp.identity(1, format="csr")})
+                       Coo.block(k, np.zeros(1), np.zeros(1), np.ones(1)))
         if nonneg:
             self.add_le(-self.coef(p))
         return p
@@ -494,10 +324,10 @@ class SOSProgram:
         basis = basis[graded_order(basis)]
         k = basis.shape[0]
         blk = self._block("psd", k)
-        mons, A = gram_map(basis)
+        mons, inv = gram_pairs(basis)
         self._margins[blk] = margin * self.margin_diagonal(basis)
         self._multipliers[name] = (blk, basis, np.diag(self._margins[blk]))
-        return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), {blk: A})
+        return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), Coo.block(blk, inv, np.arange(k * k), np.ones(k * k)))
 
     # -------------------------------------------------------- constraints
     def add_sos(self, p: AffinePoly | Poly, name: str, margin: float = 0.0) -> np.ndarray:
@@ -514,20 +344,19 @@ class SOSProgram:
             self._eqs.append(self.coef(p))
             self._sos.append(_SOSConstraint(name, p, basis, None, np.zeros((0, 0))))
             return basis
-        mons, A = gram_map(basis)
+        mons, pair_row = gram_pairs(basis)
         # union of the Gram monomials and the support of p: rows of p outside the Gram
         # monomials are forced to zero by rows of zeros in A.
         allm = np.vstack([mons, p.exps])
         uniq, inv = _unique_rows(allm, len(self.names))
         nm = mons.shape[0]
-        E1 = sp.csr_matrix((np.ones(nm), (inv[:nm], np.arange(nm))), shape=(uniq.shape[0], nm))
-        E2 = sp.csr_matrix((np.ones(p.exps.shape[0]), (inv[nm:], np.arange(p.exps.shape[0]))),
-                           shape=(uniq.shape[0], p.exps.shape[0]))
-        AQ = (E1 @ A).tocsr()
         blk = self._block("psd", k)
         self._margins[blk] = margin * self.margin_diagonal(basis)
         margin_matrix = np.diag(self._margins[blk])
-        eq = LinForm(np.zeros(AQ.shape[0]), {blk: AQ}) - (E2 @ self.coef(p))
+        gram = Coo.block(blk, inv[:nm][pair_row], np.arange(k * k), np.ones(k * k))
+        to_union = inv[nm:]
+        const = -np.bincount(to_union, weights=p.const, minlength=uniq.shape[0])
+        eq = LinForm(const, Coo.concat([gram, p.lin.relabel(to_union, -1.0)]))
         self._eqs.append(eq)
         self._sos.append(_SOSConstraint(name, p, basis, blk, margin_matrix))
         return basis
@@ -561,29 +390,30 @@ class SOSProgram:
     def gram_sizes(self) -> list[int]:
         return [int(c.basis.shape[0]) for c in self._sos]
 
-    def _layout(self, reduced: bool = True) -> tuple[list[int], list[sp.csr_matrix], int]:
-        """Column offset of each block in x and the map from vec(block) to its columns.
+    def _layout(self, reduced: bool = True) -> _Layout:
+        """Column offset of each block in x and where each entry of a block goes (see :class:`_Layout`).
 
         A PSD block keeps the indices the reduction left (all of them when ``reduced`` is False).
         """
-        offsets, maps, n = [], [], 0
+        offsets, widths, maps, n = [], [], [], 0
         keep = self._reduction.keep if reduced and self._reduction is not None else {}
         for b, (kind, size) in enumerate(self._blocks):
             offsets.append(n)
             if kind == "psd":
-                idx = keep.get(b, np.arange(size))
-                r = idx.size
-                T = _vec_to_tri(r)
-                if r < size:  # vec(Q) = P vec(Q[idx, idx]): the removed rows and columns are zero
-                    full = (idx[:, None] + size * idx[None, :]).reshape(-1, order="F")
-                    P = sp.csr_matrix((np.ones(r * r), (full, np.arange(r * r))), shape=(size * size, r * r))
-                    T = (P @ T).tocsr()
-                maps.append(T)
-                n += T.shape[1]
+                idx = keep.get(b)
+                r = size if idx is None else idx.size
+                pos = structure.tri_positions(size, idx)
+                maps.append(np.where(pos >= 0, pos + n, -1))
+                width = r * (r + 1) // 2
             else:
-                maps.append(sp.identity(size, format="csr"))
-                n += size
-        return offsets, maps, n
+                maps.append(np.arange(n, n + size))
+                width = size
+            widths.append(width)
+            n += width
+        sizes = [m.size for m in maps]
+        base = np.cumsum([0] + sizes[:-1]).astype(np.int64) if maps else np.zeros(0, dtype=np.int64)
+        flat = np.concatenate(maps).astype(np.int64) if maps else np.zeros(0, dtype=np.int64)
+        return _Layout(offsets, widths, base, flat, n)
 
     def _margin_vec(self, b: int) -> np.ndarray | None:
         """vec of the margin matrix of block b on its kept indices (None without a margin)."""
@@ -596,75 +426,100 @@ class SOSProgram:
         d[idx] = m[idx]
         return np.diag(d).reshape(-1, order="F")
 
-    def _shift(self, form: LinForm) -> LinForm:
-        """The form with Q = S + margin substituted: a constant shift for every Gram block with a margin."""
-        shift = np.zeros(form.rows)
-        for k, M in form.lin.items():
-            mv = self._margin_vec(k)
-            if mv is not None:
-                shift = shift + M @ mv
-        return LinForm(form.const + shift, form.lin) if np.any(shift) else form
+    def _margin_flat(self) -> np.ndarray | None:
+        """The margins of every block, indexed like ``_Layout.flat`` (None when no block has a margin)."""
+        parts, any_margin = [], False
+        for b, (kind, size) in enumerate(self._blocks):
+            mv = self._margin_vec(b) if kind == "psd" else None
+            any_margin |= mv is not None
+            parts.append(mv if mv is not None else np.zeros(size * size if kind == "psd" else size))
+        return np.concatenate(parts) if any_margin else None
 
-    def _matrix(self, form: LinForm, layout: tuple[list[int], list[sp.csr_matrix], int]) -> sp.csr_matrix:
-        offsets, maps, n = layout
-        if not form.lin:
-            return sp.csr_matrix((form.rows, n))
-        rows, cols, vals = [], [], []
-        for k, M in form.lin.items():
-            B = (M @ maps[k]).tocoo()
-            rows.append(B.row)
-            cols.append(B.col + offsets[k])
-            vals.append(B.data)
-        return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                             shape=(form.rows, n))
+    def _shift(self, form: LinForm, layout: _Layout, mflat: np.ndarray | None) -> LinForm:
+        """The form with Q = S + margin substituted: a constant shift for every Gram block with a margin."""
+        if mflat is None or not form.lin.nnz:
+            return form
+        w = mflat[layout.base[form.lin.blk] + form.lin.col]
+        if not np.any(w):
+            return form
+        return LinForm(form.const + np.bincount(form.lin.row, weights=form.lin.val * w, minlength=form.rows), form.lin)
+
+    def _triplets(self, form: LinForm, layout: _Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rows, x columns, values) of a form's linear part (entries the reduction removed are dropped)."""
+        cols = layout.columns(form.lin)
+        ok = cols >= 0
+        if ok.all():
+            return form.lin.row, cols, form.lin.val
+        return form.lin.row[ok], cols[ok], form.lin.val[ok]
+
+    def _matrix(self, form: LinForm, layout: _Layout) -> sp.csr_matrix:
+        r, c, v = self._triplets(form, layout)
+        return sp.csr_matrix((v, (r, c)), shape=(form.rows, layout.n))
 
     def _conic(self) -> dict[str, Any]:
-        """``A x + s = b``: zero cone (equalities), nonnegative cone (inequalities), PSD triangle cones."""
+        """``A x + s = b``: zero cone (equalities), nonnegative cone (inequalities), PSD triangle cones.
+
+        All rows are collected as COO triplets and A is built once, through the cached pattern of its
+        structure (:func:`safepi_cli.structure.pattern`): a structure seen before only scatters its numbers.
+        """
         layout = self._layout()
-        offsets, maps, n = layout
-        A_rows: list[sp.csr_matrix] = []
+        n = layout.n
+        mflat = self._margin_flat()
+        R: list[np.ndarray] = []
+        C: list[np.ndarray] = []
+        V: list[np.ndarray] = []
         b_rows: list[np.ndarray] = []
         cones: list[tuple[str, int]] = []
+        row = 0
+
+        def put(r: np.ndarray, c: np.ndarray, v: np.ndarray, b: np.ndarray) -> None:
+            nonlocal row
+            R.append(r + row)
+            C.append(c)
+            V.append(v)
+            b_rows.append(b)
+            row += b.size
+
         for kind, forms in (("zero", self._eqs), ("nonneg", self._les)):
             forms = [f for f in forms if f.rows]
             if forms:
-                F = self._shift(LinForm.stack(forms))
-                A_rows.append(self._matrix(F, layout))
-                b_rows.append(-F.const)
+                F = self._shift(LinForm.stack(forms), layout, mflat)
+                put(*self._triplets(F, layout), -F.const)
                 cones.append((kind, F.rows))
         for blk, (kind, _k) in enumerate(self._blocks):
-            k = int(round(math.sqrt(maps[blk].shape[1] * 2 + 0.25) - 0.5)) if kind == "psd" else 0
-            if kind != "psd" or k == 0:
+            if kind != "psd" or layout.widths[blk] == 0:
                 continue
-            r, c = _tri_index(k)
-            scale = np.where(r == c, 1.0, math.sqrt(2.0))
-            t = np.arange(r.size)
-            A_rows.append(sp.csr_matrix((-scale, (t, offsets[blk] + t)), shape=(r.size, n)))
-            b_rows.append(np.zeros(r.size))
+            w = layout.widths[blk]
+            k = int(round(math.sqrt(w * 2 + 0.25) - 0.5))
+            t = np.arange(w)
+            put(t, layout.offsets[blk] + t, -structure.tri_scale(k), np.zeros(w))
             cones.append(("psd", k))
         for mat in self._psd:
             k = len(mat)
             r, c = _tri_index(k)
-            scale = np.where(r == c, 1.0, math.sqrt(2.0))
-            entries = self._shift(LinForm.stack([(mat[i][j] + mat[j][i]) * (0.5 * s) for i, j, s in zip(r, c, scale)]))
-            A_rows.append(-self._matrix(entries, layout))
-            b_rows.append(entries.const)
+            scale = structure.tri_scale(k)
+            entries = LinForm.stack([(mat[i][j] + mat[j][i]) * (0.5 * s) for i, j, s in zip(r, c, scale)])
+            entries = self._shift(entries, layout, mflat)
+            rr, cc, vv = self._triplets(entries, layout)
+            put(rr, cc, -vv, entries.const)
             cones.append(("psd", k))
-        A = sp.vstack(A_rows).tocsc() if A_rows else sp.csc_matrix((0, n))
+        rows = np.concatenate(R) if R else np.zeros(0, dtype=np.int64)
+        cols = np.concatenate(C) if C else np.zeros(0, dtype=np.int64)
+        vals = np.concatenate(V) if V else np.zeros(0)
+        A = structure.pattern(rows, cols, (row, n)).matrix(vals)
         b = np.concatenate(b_rows) if b_rows else np.zeros(0)
         q = np.zeros(n)
         const = 0.0
         if self._obj_lin is not None:
-            total = self._shift(np.ones((1, self._obj_lin.rows)) @ self._obj_lin)
-            q += np.asarray(self._matrix(total, layout).todense()).reshape(-1)
+            total = self._shift(np.ones((1, self._obj_lin.rows)) @ self._obj_lin, layout, mflat)
+            _, cq, vq = self._triplets(total, layout)
+            q += np.bincount(cq, weights=vq, minlength=n)
             const += float(total.const[0])
-        G_parts, g_parts = [], []
-        for form in map(self._shift, self._obj_sq):
-            G_parts.append(self._matrix(form, layout))
-            g_parts.append(form.const)
-        if G_parts:
-            G = sp.vstack(G_parts).tocsr()
-            g = np.concatenate(g_parts)
+        sq = [self._shift(f, layout, mflat) for f in self._obj_sq]
+        if sq:
+            S = LinForm.stack(sq)
+            G = self._matrix(S, layout)
+            g = S.const
             P = (2.0 * (G.T @ G)).tocsc()
             q += 2.0 * (G.T @ g)
             const += float(g @ g)
@@ -673,7 +528,6 @@ class SOSProgram:
         return {"A": A, "b": b, "cones": cones, "q": q, "P": P, "G": G, "g": g, "const": const, "n": n,
                 "layout": layout}
 
-    # -------------------------------------------------------- solve
     def solve(self, solver: str = "clarabel", settings: dict[str, Any] | None = None) -> SOSResult:
         """Solve; never raises for solver failures: the status says what happened."""
         if self._formulate_time is None:  # a re-solve (e.g. a fallback solver) does not formulate again
@@ -713,10 +567,9 @@ class SOSProgram:
         if x is None or not np.all(np.isfinite(x)):
             res.status, res.message = "numerical_error", "solver returned no primal values"
             return res
-        offsets, maps, _ = data["layout"]
-        for k in range(len(self._blocks)):
-            xk = x[offsets[k]: offsets[k] + maps[k].shape[1]]
-            res.values[k] = maps[k] @ xk
+        layout = data["layout"]
+        for k, (kind, size) in enumerate(self._blocks):
+            res.values[k] = layout.block_values(k, x, size * size if kind == "psd" else size)
             mv = self._margin_vec(k)
             if mv is not None:
                 res.values[k] = res.values[k] + mv
@@ -740,7 +593,7 @@ class SOSProgram:
         if self._reduction is not None or not self.reduce:
             return
         layout = self._layout(reduced=False)
-        offsets, _, n = layout
+        offsets, n = layout.offsets, layout.n
 
         def rows(forms: list[LinForm]) -> tuple[sp.csr_matrix, np.ndarray]:
             forms = [f for f in forms if f.rows]
@@ -806,29 +659,52 @@ def _exception_status(exc: BaseException) -> str:
     return "solver_crash"
 
 
+class _Worker:
+    """One long-lived solver thread (starting a thread per solve costs about as much as a small solve)."""
+
+    def __init__(self) -> None:
+        self.jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self.busy = False
+        threading.Thread(target=self._run, name="safepi-solver", daemon=True).start()
+
+    def _run(self) -> None:
+        while True:
+            fn, box, done = self.jobs.get()
+            try:
+                box["out"] = fn()
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+                box["exc"] = exc
+            done.set()
+
+    def call(self, fn: Any) -> Any:
+        box: dict[str, Any] = {}
+        done = threading.Event()
+        self.busy = True
+        self.jobs.put((fn, box, done))
+        while not done.wait(0.05):
+            pass
+        self.busy = False
+        if "exc" in box:
+            raise box["exc"]
+        return box["out"]
+
+
+_WORKER: dict[str, _Worker] = {}
+
+
 def _interruptible(fn: Any) -> Any:
     """Call a solver that releases the GIL in a worker thread, so that Ctrl-C reaches the main thread at once.
 
     (A Python signal handler only runs between bytecodes: during a minute-long Rust solve it would wait for
-    the solve to end.) On KeyboardInterrupt the worker is abandoned; it dies with the process.
+    the solve to end.) On KeyboardInterrupt the worker is abandoned (it dies with the process) and the next
+    call starts a new one.
     """
     if threading.current_thread() is not threading.main_thread():
         return fn()
-    box: dict[str, Any] = {}
-
-    def work() -> None:
-        try:
-            box["out"] = fn()
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
-            box["exc"] = exc
-
-    th = threading.Thread(target=work, name="safepi-solver", daemon=True)
-    th.start()
-    while th.is_alive():
-        th.join(0.05)
-    if "exc" in box:
-        raise box["exc"]
-    return box["out"]
+    w = _WORKER.get("w")
+    if w is None or w.busy:  # none yet, or abandoned by an interrupt while it was solving
+        w = _WORKER["w"] = _Worker()
+    return w.call(fn)
 
 
 def _clarabel_solve(data: dict[str, Any], settings: dict[str, Any]) -> tuple[str, np.ndarray | None, int, float]:

@@ -1,0 +1,214 @@
+"""What repeats between SOS programs, built once: Gram maps per basis, triangle layouts, sparse patterns.
+
+A synthesis solves the same few program structures again and again with new numbers (the next iterate,
+another alternation round, a retry with another margin). Everything here is a pure function of a basis, a
+size or a sparsity pattern, cached by its bytes:
+
+- :func:`gram_pairs` / :func:`gram_map`: the monomials of ``m' Q m`` and the map ``vec(Q) -> coefficients``;
+- :func:`tri_index`, :func:`tri_positions`, :func:`sym_map`: Clarabel's PSD-triangle layout of a Gram block;
+- :func:`pattern`: the CSC pattern of a conic matrix given its COO triplets, and the slot of every triplet,
+  so a program whose structure was seen before only scatters its numbers (``np.bincount``).
+
+:func:`set_caching` turns every cache off (a fresh build each time: the benchmark's "before", and the test
+that the cache changes no answer); :func:`cache_info` counts hits and misses (misses of :func:`pattern` =
+distinct program structures).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from .poly import unique_monomials
+
+
+class _Cache:
+    """A bounded LRU map with hit / miss counts."""
+
+    def __init__(self, name: str, maxsize: int) -> None:
+        self.name, self.maxsize = name, maxsize
+        self.data: OrderedDict[Any, Any] = OrderedDict()
+        self.hits = self.misses = 0
+
+    def get(self, key: Any, build: Callable[[], Any]) -> Any:
+        if not _STATE["on"]:
+            self.misses += 1
+            return build()
+        if key in self.data:
+            self.hits += 1
+            self.data.move_to_end(key)
+            return self.data[key]
+        self.misses += 1
+        val = build()
+        self.data[key] = val
+        if len(self.data) > self.maxsize:
+            self.data.popitem(last=False)
+        return val
+
+
+_STATE = {"on": True}
+_CACHES = {name: _Cache(name, size) for name, size in
+           (("gram", 512), ("tri", 256), ("positions", 1024), ("sym", 256), ("newton", 1024), ("pattern", 256))}
+
+
+def set_caching(on: bool) -> None:
+    """Turn the structure caches on or off (off: every call builds afresh; the caches are emptied)."""
+    _STATE["on"] = bool(on)
+    reset()
+
+
+def reset() -> None:
+    """Empty the caches and zero their counts."""
+    for c in _CACHES.values():
+        c.data.clear()
+        c.hits = c.misses = 0
+
+
+def cache_info() -> dict[str, dict[str, int]]:
+    """Hits, misses and entries per cache (``pattern`` misses: the distinct program structures assembled)."""
+    return {name: {"hits": c.hits, "misses": c.misses, "size": len(c.data)} for name, c in _CACHES.items()}
+
+
+def array_key(*arrays: np.ndarray) -> tuple:
+    """A hashable key of integer arrays (shape and bytes)."""
+    return tuple((a.shape, a.dtype.str, np.ascontiguousarray(a).tobytes()) for a in arrays)
+
+
+def cached(name: str, key: Any, build: Callable[[], Any]) -> Any:
+    """The value cached under ``key`` in cache ``name`` (built once by ``build``)."""
+    return _CACHES[name].get(key, build)
+
+
+def _frozen(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
+
+
+# ---------------------------------------------------------------- Gram maps
+
+
+def gram_pairs(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Monomials of ``m' Q m`` and, for every entry ``i + j k`` of vec(Q) (column-major), its monomial's row."""
+    basis = np.asarray(basis, dtype=np.int64)
+
+    def build() -> tuple[np.ndarray, np.ndarray]:
+        k, n = basis.shape
+        pairs = (basis[:, None, :] + basis[None, :, :]).transpose(1, 0, 2).reshape(-1, n)  # index i + j*k
+        uniq, inv = unique_monomials(pairs)
+        return _frozen(uniq, np.asarray(inv, dtype=np.int64))
+
+    return cached("gram", ("pairs",) + array_key(basis), build)
+
+
+def gram_map(basis: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
+    """Monomials of ``m' Q m`` and the sparse map ``A`` with ``coef = A @ vec(Q)`` (column-major vec)."""
+    basis = np.asarray(basis, dtype=np.int64)
+
+    def build() -> tuple[np.ndarray, sp.csr_matrix]:
+        uniq, inv = gram_pairs(basis)
+        k = basis.shape[0]
+        return uniq, sp.csr_matrix((np.ones(k * k), (inv, np.arange(k * k))), shape=(uniq.shape[0], k * k))
+
+    return cached("gram", ("map",) + array_key(basis), build)
+
+
+# ---------------------------------------------------------------- triangle layouts
+
+
+def tri_index(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Upper-triangle (i <= j) entries in column-major order: Clarabel's PSDTriangleCone layout."""
+
+    def build() -> tuple[np.ndarray, np.ndarray]:
+        if not k:
+            return _frozen(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+        cols = np.repeat(np.arange(k), np.arange(1, k + 1))
+        rows = np.arange(cols.size) - np.repeat(np.arange(k) * (np.arange(k) + 1) // 2, np.arange(1, k + 1))
+        return _frozen(rows.astype(np.int64), cols.astype(np.int64))
+
+    return cached("tri", ("idx", int(k)), build)
+
+
+def tri_scale(k: int) -> np.ndarray:
+    """1 on the diagonal, sqrt(2) off it (the scaled triangle of Clarabel's PSD cone), in :func:`tri_index` order."""
+
+    def build() -> np.ndarray:
+        r, c = tri_index(k)
+        return _frozen(np.where(r == c, 1.0, math.sqrt(2.0)))[0]
+
+    return cached("tri", ("scale", int(k)), build)
+
+
+def tri_positions(size: int, keep: np.ndarray | None = None) -> np.ndarray:
+    """For every entry ``i + j size`` of vec(Q), its position in the upper triangle of ``Q[keep, keep]``.
+
+    ``-1`` for an entry in a removed row or column (that entry is zero). ``keep=None``: every index.
+    """
+    keep_arr = np.arange(size, dtype=np.int64) if keep is None else np.asarray(keep, dtype=np.int64)
+
+    def build() -> np.ndarray:
+        pos = np.full(size, -1, dtype=np.int64)
+        pos[keep_arr] = np.arange(keep_arr.size)
+        i = np.tile(pos, size)  # row index of entry i + j*size
+        j = np.repeat(pos, size)
+        a, b = np.minimum(i, j), np.maximum(i, j)
+        out = np.where(a >= 0, b * (b + 1) // 2 + a, -1)
+        return _frozen(out.astype(np.int64))[0]
+
+    return cached("positions", (int(size),) + array_key(keep_arr), build)
+
+
+def sym_map(k: int, off_diagonal: float) -> sp.csr_matrix:
+    """``vec(Q) = T t`` for a symmetric Q from its upper triangle t (column-major), off-diagonals times a factor."""
+
+    def build() -> sp.csr_matrix:
+        r, c = tri_index(k)
+        t = np.arange(r.size)
+        off = r != c
+        rows = np.concatenate([r + c * k, (c + r * k)[off]])
+        cols = np.concatenate([t, t[off]])
+        vals = np.where(np.concatenate([off, off[off]]), off_diagonal, 1.0)
+        return sp.csr_matrix((vals, (rows, cols)), shape=(k * k, r.size))
+
+    return cached("sym", (int(k), float(off_diagonal)), build)
+
+
+# ---------------------------------------------------------------- sparse patterns
+
+
+@dataclass(frozen=True)
+class Pattern:
+    """The CSC pattern of a matrix given as COO triplets: ``data = bincount(slot, vals)`` fills it."""
+
+    shape: tuple[int, int]
+    indptr: np.ndarray
+    indices: np.ndarray
+    slot: np.ndarray  # slot of every input triplet in ``data`` (duplicates share a slot)
+
+    def matrix(self, vals: np.ndarray) -> sp.csc_matrix:
+        data = np.bincount(self.slot, weights=vals, minlength=self.indices.size) if self.slot.size else \
+            np.zeros(self.indices.size)
+        M = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
+        return M
+
+
+def pattern(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> Pattern:
+    """The pattern of the triplets (rows, cols) in a matrix of ``shape`` (cached by the triplets' bytes)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+
+    def build() -> Pattern:
+        key = cols * max(shape[0], 1) + rows
+        uniq, slot = np.unique(key, return_inverse=True)
+        ucol, urow = uniq // max(shape[0], 1), uniq % max(shape[0], 1)
+        indptr = np.zeros(shape[1] + 1, dtype=np.int64)
+        np.cumsum(np.bincount(ucol, minlength=shape[1]), out=indptr[1:])
+        return Pattern(shape, *_frozen(indptr, urow.astype(np.int64), slot.reshape(-1).astype(np.int64)))
+
+    return cached("pattern", (tuple(shape),) + array_key(rows, cols), build)

@@ -6,6 +6,7 @@ barrier search ranks its candidates by the same measure.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -117,14 +118,20 @@ def safe_set_measure(h: Poly, problem: Problem) -> SafeSetMeasure:
         ell = _ellipsoid(h, n)
         if ell is not None and (ell[0] == 0.0 or (np.all(ell[1] - ell[2] >= lo) and np.all(ell[1] + ell[2] <= hi))):
             return SafeSetMeasure(ell[0], 0.0, "exact")
+    pts = _sobol(n, int(problem.options.seed))  # every replicate at once: one evaluation of h
+    inside = h.evaluate(lo + (hi - lo) * pts.reshape(-1, n)) >= 0
+    f = inside.reshape(QMC_REPLICATES, QMC_POINTS).mean(axis=1)
+    return SafeSetMeasure(vol * float(f.mean()), vol * float(f.std(ddof=1)) / math.sqrt(len(f)), "qmc")
+
+
+@functools.lru_cache(maxsize=16)
+def _sobol(n: int, seed: int) -> np.ndarray:
+    """The scrambled Sobol points of every replicate, shape (replicates, points, n) (read-only; seeded)."""
     from scipy.stats import qmc
 
-    fracs = []
-    for r in range(QMC_REPLICATES):
-        pts = qmc.Sobol(d=n, scramble=True, seed=problem.options.seed + r).random(QMC_POINTS)
-        fracs.append(float(np.mean(h.evaluate(lo + (hi - lo) * pts) >= 0)))
-    f = np.array(fracs)
-    return SafeSetMeasure(vol * float(f.mean()), vol * float(f.std(ddof=1)) / math.sqrt(len(f)), "qmc")
+    pts = np.stack([qmc.Sobol(d=n, scramble=True, seed=seed + r).random(QMC_POINTS) for r in range(QMC_REPLICATES)])
+    pts.setflags(write=False)
+    return pts
 
 
 def safe_set_size(h: Poly, problem: Problem) -> float:

@@ -1,0 +1,162 @@
+"""Per-program overhead on the corpus: in-process wall time against the time spent inside Clarabel.
+
+    .venv/bin/python benchmarks/overhead.py [--profile quick|full] [--only example1 ...] [--no-cache]
+                                            [--base PATH] [--dir problems]
+
+For each problem, in one run (each variant in its own subprocess, one after the other): imports and a warm-up
+solve of a tiny problem first (excluded), then ``pipeline.solve`` on the problem (the profile's option caps
+applied, as ``safepi batch`` does). Columns:
+
+``wall``        the in-process solve (synthesis, exact verification of every iterate, result writes);
+``clarabel``    time inside Clarabel: its setup (``DefaultSolver(...)``) plus its ``solve()``, summed;
+``ratio``       wall / clarabel (the issue-11 target: <= 4 on example1, <= 5 everywhere);
+``scs``         time in the SCS fallback (``sos._cvxpy_solve``), not part of ``clarabel``;
+``ratio-scs``   (wall - scs) / clarabel: the overhead of the Clarabel path alone;
+``programs``    SOS programs solved (``stats.programs``); ``structures``: distinct conic-matrix patterns
+                assembled (misses of :func:`safepi_cli.structure.pattern`); ``int V``: of the last iterate.
+
+Variants: ``cache`` (this checkout), ``nocache`` (``--no-cache``: :func:`safepi_cli.structure.set_caching`
+off, every structure built afresh) and ``base`` (``--base PATH``: another checkout, e.g. ``git archive`` of
+the commit before the change, imported instead of this one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {"name": "warmup", "states": ["x"], "inputs": ["u"], "dynamics": {"x": "-x + x**2 + u"},
+        "cost": {"q": "x**2", "R": [[1.0]]}, "unsafe": ["(x - 3)**2 <= 0.25"], "domain": [[-1, 1]],
+        "degrees": {"value": 2, "barrier": 2, "safe_input": 1}, "options": {"max_iterations": 1}}
+
+
+def child(root: str, path: str, profile: str, no_cache: bool) -> dict:
+    """Run one problem in this process (``root``: the checkout to import) and return its measurements."""
+    sys.path.insert(0, root)
+    import clarabel
+    import yaml
+
+    from safepi_cli import api, pipeline, sos
+    from safepi_cli.batch import profile_overrides
+
+    if not str(Path(sos.__file__).resolve()).startswith(str(Path(root).resolve())):
+        raise RuntimeError(f"imported {sos.__file__}, not the checkout {root}")
+    try:
+        from safepi_cli import structure
+    except ImportError:  # the base checkout has no structure cache
+        structure = None
+    if structure is not None and not str(Path(structure.__file__).resolve()).startswith(str(Path(root).resolve())):
+        structure = None  # the editable install's finder supplied this checkout's module to another checkout
+    if structure is not None and no_cache:
+        structure.set_caching(False)
+    acc = {"clarabel": 0.0, "internal": 0.0, "scs": 0.0}
+    real = clarabel.DefaultSolver
+
+    class Timed:
+        def __init__(self, *args: object) -> None:
+            t = time.perf_counter()
+            self._s = real(*args)
+            acc["clarabel"] += time.perf_counter() - t
+
+        def solve(self) -> object:
+            t = time.perf_counter()
+            sol = self._s.solve()
+            acc["clarabel"] += time.perf_counter() - t
+            acc["internal"] += float(sol.solve_time)
+            return sol
+
+        def __getattr__(self, name: str) -> object:
+            return getattr(self._s, name)
+
+    clarabel.DefaultSolver = Timed
+    cvx = sos._cvxpy_solve
+
+    def timed_cvx(*args: object, **kw: object) -> object:
+        t = time.perf_counter()
+        try:
+            return cvx(*args, **kw)
+        finally:
+            acc["scs"] += time.perf_counter() - t
+
+    sos._cvxpy_solve = timed_cvx
+    with tempfile.TemporaryDirectory() as out:
+        pipeline.solve(api.load_problem(TINY), out, force=True)  # warm: imports, Clarabel's first solve
+        raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        prob = api.load_problem(path, profile_overrides(raw.get("options"), profile) or None)
+        for k in acc:
+            acc[k] = 0.0
+        if structure is not None and not no_cache:
+            structure.reset()  # the warm-up's structures do not count (a cold cache for the problem)
+        t = time.perf_counter()
+        res = pipeline.solve(prob, out, force=True)
+        wall = time.perf_counter() - t
+    its = res.result.iterates
+    return {"wall": wall, **acc, "programs": int(res.result.stats.get("programs", 0)),
+            "structures": structure.cache_info()["pattern"]["misses"] if structure is not None else None,
+            "status": res.result.status, "int_V": its[-1].int_V if its else None}
+
+
+def run(root: Path, path: Path, profile: str, no_cache: bool) -> dict:
+    cmd = [sys.executable, __file__, "--child", str(path), "--root", str(root), "--profile", profile]
+    if no_cache:
+        cmd.append("--no-cache")
+    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
+    if out.returncode or not lines:
+        return {"error": (out.stderr or out.stdout).strip().splitlines()[-1:] or ["failed"]}
+    return json.loads(lines[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dir", default=str(ROOT / "problems"))
+    ap.add_argument("--profile", default="quick", choices=("quick", "full"))
+    ap.add_argument("--only", nargs="*", default=None)
+    ap.add_argument("--no-cache", action="store_true", help="also run with the structure caches off")
+    ap.add_argument("--base", default=None, help="also run another checkout (imported instead of this one)")
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--root", default=str(ROOT), help=argparse.SUPPRESS)
+    ap.add_argument("--json", default=None, help="write the rows to this file")
+    a = ap.parse_args()
+    if a.child:
+        print(json.dumps(child(a.root, a.child, a.profile, a.no_cache)))
+        return 0
+    paths = sorted(Path(a.dir).glob("*.yaml"))
+    paths = [p for p in paths if a.only is None or p.stem in a.only and p.stem != "paper_claim"]
+    paths = [p for p in paths if p.stem != "paper_claim"]  # a claim to refute, not a synthesis
+    variants = [("cache", ROOT, False)] + ([("nocache", ROOT, True)] if a.no_cache else []) + \
+        ([("base", Path(a.base).resolve(), False)] if a.base else [])
+    head = f"{'problem':<26} {'variant':<8} {'wall':>7} {'clarabel':>8} {'ratio':>6} {'scs':>6} {'ratio-scs':>9} " \
+           f"{'programs':>8} {'structures':>10} {'status':<10} {'int V':>12}"
+    print(head)
+    print("-" * len(head))
+    rows = []
+    for p in paths:
+        for name, root, nc in variants:
+            r = run(root, p, a.profile, nc)
+            r.update(problem=p.stem, variant=name)
+            rows.append(r)
+            if "error" in r:
+                print(f"{p.stem:<26} {name:<8} error: {r['error']}")
+                continue
+            clar = max(r["clarabel"], 1e-12)
+            iv = f"{r['int_V']:.9g}" if r["int_V"] is not None else "-"
+            st = "-" if r["structures"] is None else str(r["structures"])
+            print(f"{p.stem:<26} {name:<8} {r['wall']:7.2f} {r['clarabel']:8.3f} {r['wall'] / clar:6.1f} {r['scs']:6.2f} "
+                  f"{(r['wall'] - r['scs']) / clar:9.1f} {r['programs']:8d} {st:>10} {r['status']:<10} {iv:>12}",
+                  flush=True)
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1), encoding="utf-8")
+    print("wall = in-process pipeline.solve (imports and a warm-up excluded); clarabel = DefaultSolver setup + solve;"
+          " ratio = wall / clarabel")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -410,15 +410,15 @@ def _monomial_value(point: Sequence[Any], exp: Iterable[int]) -> Any:
 def monomial_matrix(points: np.ndarray, exps: np.ndarray) -> np.ndarray:
     """Matrix ``M[k, i] = prod_j points[k, j] ** exps[i, j]`` (vectorized)."""
     pts = np.asarray(points, dtype=float)
-    out = np.ones((pts.shape[0], exps.shape[0]))
+    out = np.ones((exps.shape[0], pts.shape[0]))  # built transposed: gathering whole rows of powers is faster
     for j in range(exps.shape[1]):
         col = exps[:, j]
         maxk = int(col.max()) if col.size else 0
         if maxk == 0:
             continue
-        powers = pts[:, j : j + 1] ** np.arange(maxk + 1)[None, :]
-        out *= powers[:, col]
-    return out
+        powers = pts[None, :, j] ** np.arange(maxk + 1)[:, None]
+        out *= powers[col]
+    return out.T
 
 
 def moment_vector(exps: np.ndarray, box: Sequence[Sequence[Number]], exact: bool = False) -> np.ndarray:

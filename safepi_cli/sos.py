@@ -769,15 +769,36 @@ def _gram_record(name: str, basis: np.ndarray, Q: np.ndarray, p: Poly | None, ma
     min_eig = float(np.linalg.eigvalsh(Q).min()) if Q.size else 0.0
     resid, proj, unrep = 0.0, min_eig, 0.0
     if p is not None and Q.size:
-        resid = _max_abs((gram_poly(basis, Q, p.names) - p).coefs)
-        proj = float(np.linalg.eigvalsh(project_gram_float(basis, Q, p)).min())
-        mons, _ = gram_map(basis)
-        produced = {tuple(r) for r in mons.tolist()}
-        out = [abs(float(c)) for e, c in zip(p.exps.tolist(), p.coefs.tolist()) if tuple(e) not in produced]
-        unrep = max(out, default=0.0)
+        mons, inv, target, produced = _align(basis, p)
+        gcoef = np.bincount(inv, weights=Q.reshape(-1, order="F"), minlength=mons.shape[0])
+        resid = max(_max_abs(gcoef - target), _max_abs(p.coefs[~produced].astype(float)))
+        proj = float(np.linalg.eigvalsh(_project(basis, Q, inv, target, gcoef)).min())
+        unrep = _max_abs(np.abs(p.coefs[~produced].astype(float)))
     elif p is not None:
         unrep = _max_abs(p.coefs)
     return GramRecord(name, basis, Q, resid, min_eig, margin, proj, p, unrepresented=unrep)
+
+
+def _align(basis: np.ndarray, p: Poly) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The Gram monomials of ``basis``, the monomial of each vec(Q) entry, p's coefficients on those monomials,
+    and which terms of p some pair produces."""
+    mons, inv = gram_pairs(basis)
+    nm = mons.shape[0]
+    _, idx = _unique_rows(np.vstack([mons, p.exps]), basis.shape[1])
+    slot = np.full(int(idx.max()) + 1 if idx.size else 0, -1, dtype=np.int64)
+    slot[idx[:nm]] = np.arange(nm)
+    at = slot[idx[nm:]]
+    produced = at >= 0
+    target = np.zeros(nm)
+    target[at[produced]] = p.coefs[produced].astype(float)
+    return mons, inv, target, produced
+
+
+def _project(basis: np.ndarray, Q: np.ndarray, inv: np.ndarray, target: np.ndarray, gcoef: np.ndarray) -> np.ndarray:
+    k = basis.shape[0]
+    counts = np.bincount(inv, minlength=target.size)
+    out = (Q.reshape(-1, order="F") + ((target - gcoef) / counts)[inv]).reshape(k, k, order="F")
+    return 0.5 * (out + out.T)
 
 
 def project_gram_float(basis: np.ndarray, Q: np.ndarray, p: Poly) -> np.ndarray:
@@ -786,19 +807,9 @@ def project_gram_float(basis: np.ndarray, Q: np.ndarray, p: Poly) -> np.ndarray:
     The coefficient map is diagonal over monomial pairs: each residual is spread equally over its pairs.
     Monomials of p that no pair produces are left out (the exact verifier rejects them).
     """
-    k = basis.shape[0]
-    mons, A = gram_map(basis)
-    target = np.zeros(mons.shape[0])
-    pos = {tuple(r): i for i, r in enumerate(mons.tolist())}
-    for e, c in zip(p.exps.tolist(), p.coefs.tolist()):
-        i = pos.get(tuple(e))
-        if i is not None:
-            target[i] = float(c)
-    vecQ = Q.reshape(-1, order="F")
-    counts = np.asarray(A.sum(axis=1)).reshape(-1)
-    corr = A.T @ ((target - A @ vecQ) / counts)
-    out = (vecQ + corr).reshape(k, k, order="F")
-    return 0.5 * (out + out.T)
+    mons, inv, target, _ = _align(basis, p)
+    gcoef = np.bincount(inv, weights=Q.reshape(-1, order="F"), minlength=mons.shape[0])
+    return _project(basis, Q, inv, target, gcoef)
 
 
 def gram_poly(basis: np.ndarray, Q: np.ndarray, names: tuple[str, ...]) -> Poly:

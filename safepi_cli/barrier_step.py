@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -155,9 +156,20 @@ class BarrierStep(StepContext):
         """The certificates of a Z step: C4, and C7 when the inputs are bounded."""
         return [self.c4_record(step, u_desc)] + self.B.bound_records(step.result, step.values.get("c7", []), u_desc)
 
-    @robust
     def fixed_barrier_records(self, h: Poly) -> _Step:
-        """C5/C6 for a fixed h (used when the last accepted pair came from a Z step)."""
+        """C5/C6 for a fixed h (used when the last accepted pair came from a Z step).
+
+        A pure function of h: the synthesis asks it again for the same h (a Z-step candidate and its u^p
+        twin, a grown set tried twice), so each answer is kept (per h) and handed out as fresh records.
+        """
+        key = (h.exps.tobytes(), np.asarray(h.coefs, dtype=float).tobytes(), h.exps.shape)
+        st = self.fixed_cache.get(key)
+        if st is None:
+            st = self.fixed_cache[key] = self._fixed_barrier_records(h)
+        return dataclasses.replace(st, records=[dataclasses.replace(r) for r in st.records])
+
+    @robust
+    def _fixed_barrier_records(self, h: Poly) -> _Step:
         prog = self.B.program()
         c5 = self.B.avoidance(prog, h, h.degree())
         c6 = self.B.containment(prog, h, h.degree())

@@ -425,6 +425,7 @@ class StepContext:
         self.n = problem.n
         self.trivial = not problem.unsafe and not problem.input_bounds  # bounds alone make S bounded (C7)
         self.moments_cache: dict[bytes, np.ndarray] = {}
+        self.fixed_cache: dict[tuple, _Step] = {}  # fixed_barrier_records per h (a pure function of h)
 
     # ------------------------------------------------------------ utilities
     def moments(self, exps: np.ndarray) -> np.ndarray:

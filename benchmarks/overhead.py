@@ -13,7 +13,10 @@ applied, as ``safepi batch`` does). Columns:
 ``scs``         time in the SCS fallback (``sos._cvxpy_solve``), not part of ``clarabel``;
 ``ratio-scs``   (wall - scs) / clarabel: the overhead of the Clarabel path alone;
 ``programs``    SOS programs solved (``stats.programs``); ``structures``: distinct conic-matrix patterns
-                assembled (misses of :func:`safepi_cli.structure.pattern`); ``int V``: of the last iterate.
+                assembled (distinct keys of :func:`safepi_cli.structure.pattern`); ``int V``: of the last iterate.
+
+``--repeat N`` runs each problem N times per variant (structure caches emptied before each run) and reports
+the fastest: the machine is shared, and the minimum is the least disturbed measurement.
 
 Variants: ``cache`` (this checkout), ``nocache`` (``--no-cache``: :func:`safepi_cli.structure.set_caching`
 off, every structure built afresh) and ``base`` (``--base PATH``: another checkout, e.g. ``git archive`` of
@@ -36,7 +39,7 @@ TINY = {"name": "warmup", "states": ["x"], "inputs": ["u"], "dynamics": {"x": "-
         "degrees": {"value": 2, "barrier": 2, "safe_input": 1}, "options": {"max_iterations": 1}}
 
 
-def child(root: str, path: str, profile: str, no_cache: bool) -> dict:
+def child(root: str, path: str, profile: str, no_cache: bool, repeat: int) -> dict:
     """Run one problem in this process (``root``: the checkout to import) and return its measurements."""
     sys.path.insert(0, root)
     import clarabel
@@ -89,21 +92,28 @@ def child(root: str, path: str, profile: str, no_cache: bool) -> dict:
         pipeline.solve(api.load_problem(TINY), out, force=True)  # warm: imports, Clarabel's first solve
         raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
         prob = api.load_problem(path, profile_overrides(raw.get("options"), profile) or None)
-        for k in acc:
-            acc[k] = 0.0
-        if structure is not None and not no_cache:
-            structure.reset()  # the warm-up's structures do not count (a cold cache for the problem)
-        t = time.perf_counter()
-        res = pipeline.solve(prob, out, force=True)
-        wall = time.perf_counter() - t
+        best = None
+        for _ in range(max(1, repeat)):  # the fastest of ``repeat`` runs, each with cold structure caches
+            for k in acc:
+                acc[k] = 0.0
+            if structure is not None:
+                structure.reset()
+            t = time.perf_counter()
+            res = pipeline.solve(prob, out, force=True)
+            wall = time.perf_counter() - t
+            if best is None or wall < best[0]:
+                best = (wall, dict(acc), res,
+                        structure.cache_info()["pattern"]["distinct"] if structure is not None else None)
+    wall, acc, res, distinct = best
     its = res.result.iterates
     return {"wall": wall, **acc, "programs": int(res.result.stats.get("programs", 0)),
-            "structures": structure.cache_info()["pattern"]["misses"] if structure is not None else None,
+            "structures": distinct,
             "status": res.result.status, "int_V": its[-1].int_V if its else None}
 
 
-def run(root: Path, path: Path, profile: str, no_cache: bool) -> dict:
-    cmd = [sys.executable, __file__, "--child", str(path), "--root", str(root), "--profile", profile]
+def run(root: Path, path: Path, profile: str, no_cache: bool, repeat: int) -> dict:
+    cmd = [sys.executable, __file__, "--child", str(path), "--root", str(root), "--profile", profile,
+           "--repeat", str(repeat)]
     if no_cache:
         cmd.append("--no-cache")
     out = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -122,13 +132,14 @@ def main() -> int:
     ap.add_argument("--base", default=None, help="also run another checkout (imported instead of this one)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--root", default=str(ROOT), help=argparse.SUPPRESS)
+    ap.add_argument("--repeat", type=int, default=1, help="runs per problem and variant; the fastest is reported")
     ap.add_argument("--json", default=None, help="write the rows to this file")
     a = ap.parse_args()
     if a.child:
-        print(json.dumps(child(a.root, a.child, a.profile, a.no_cache)))
+        print(json.dumps(child(a.root, a.child, a.profile, a.no_cache, a.repeat)))
         return 0
     paths = sorted(Path(a.dir).glob("*.yaml"))
-    paths = [p for p in paths if a.only is None or p.stem in a.only and p.stem != "paper_claim"]
+    paths = [p for p in paths if a.only is None or p.stem in a.only]
     paths = [p for p in paths if p.stem != "paper_claim"]  # a claim to refute, not a synthesis
     variants = [("cache", ROOT, False)] + ([("nocache", ROOT, True)] if a.no_cache else []) + \
         ([("base", Path(a.base).resolve(), False)] if a.base else [])
@@ -139,7 +150,7 @@ def main() -> int:
     rows = []
     for p in paths:
         for name, root, nc in variants:
-            r = run(root, p, a.profile, nc)
+            r = run(root, p, a.profile, nc, a.repeat)
             r.update(problem=p.stem, variant=name)
             rows.append(r)
             if "error" in r:

@@ -604,7 +604,13 @@ class SOSProgram:
 
         E, c = rows(self._eqs)
         L, cl = rows(self._les)
-        self._reduction = reduce_program(self._blocks, offsets, n, E, c, L, cl)
+        E.sum_duplicates()
+        L.sum_duplicates()
+        # margins do not enter (they shift at assembly): a retry with other margins meets the same reduction
+        key = (tuple(self._blocks), tuple(offsets), n) + structure.array_key(E.indptr, E.indices, E.data, c, L.indptr,
+                                                                              L.indices, L.data, cl)
+        self._reduction = structure.cached("reduction", key,
+                                           lambda: reduce_program(self._blocks, offsets, n, E, c, L, cl))
 
     def _face_text(self, blk: int, idx: np.ndarray, v: np.ndarray) -> str:
         """The text of a face the reduction found that is not a coordinate face (``v``: a kernel vector of D)."""

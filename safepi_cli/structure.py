@@ -6,12 +6,14 @@ size or a sparsity pattern, cached by its bytes:
 
 - :func:`gram_pairs` / :func:`gram_map`: the monomials of ``m' Q m`` and the map ``vec(Q) -> coefficients``;
 - :func:`tri_index`, :func:`tri_positions`, :func:`sym_map`: Clarabel's PSD-triangle layout of a Gram block;
+- the facial reduction of a program (:func:`safepi_cli.facial.reduce_program`, cached by its rows in
+  :meth:`safepi_cli.sos.SOSProgram._reduce`): a retry with other margins meets the same reduction;
 - :func:`pattern`: the CSC pattern of a conic matrix given its COO triplets, and the slot of every triplet,
   so a program whose structure was seen before only scatters its numbers (``np.bincount``).
 
 :func:`set_caching` turns every cache off (a fresh build each time: the benchmark's "before", and the test
-that the cache changes no answer); :func:`cache_info` counts hits and misses (misses of :func:`pattern` =
-distinct program structures).
+that the cache changes no answer); :func:`cache_info` counts hits, misses and distinct keys (distinct keys of
+:func:`pattern`: the distinct program structures).
 """
 
 from __future__ import annotations
@@ -35,8 +37,10 @@ class _Cache:
         self.name, self.maxsize = name, maxsize
         self.data: OrderedDict[Any, Any] = OrderedDict()
         self.hits = self.misses = 0
+        self.seen: set[int] = set()  # hashes of every key asked for (distinct structures, cached or not)
 
     def get(self, key: Any, build: Callable[[], Any]) -> Any:
+        self.seen.add(hash(key))
         if not _STATE["on"]:
             self.misses += 1
             return build()
@@ -54,7 +58,8 @@ class _Cache:
 
 _STATE = {"on": True}
 _CACHES = {name: _Cache(name, size) for name, size in
-           (("gram", 512), ("tri", 256), ("positions", 1024), ("sym", 256), ("newton", 1024), ("pattern", 256))}
+           (("gram", 512), ("tri", 256), ("positions", 1024), ("sym", 256), ("newton", 1024), ("pattern", 256),
+                                           ("reduction", 64))}
 
 
 def set_caching(on: bool) -> None:
@@ -67,12 +72,14 @@ def reset() -> None:
     """Empty the caches and zero their counts."""
     for c in _CACHES.values():
         c.data.clear()
+        c.seen.clear()
         c.hits = c.misses = 0
 
 
 def cache_info() -> dict[str, dict[str, int]]:
-    """Hits, misses and entries per cache (``pattern`` misses: the distinct program structures assembled)."""
-    return {name: {"hits": c.hits, "misses": c.misses, "size": len(c.data)} for name, c in _CACHES.items()}
+    """Hits, misses, entries and distinct keys per cache (``pattern`` distinct: the program structures assembled)."""
+    return {name: {"hits": c.hits, "misses": c.misses, "size": len(c.data), "distinct": len(c.seen)}
+            for name, c in _CACHES.items()}
 
 
 def array_key(*arrays: np.ndarray) -> tuple:

@@ -713,6 +713,16 @@ def _interruptible(fn: Any) -> Any:
     return w.call(fn)
 
 
+#: a program with a PSD block above this size, or this many nonzeros in A, is solved in the worker thread (so
+#: Ctrl-C interrupts it at once); a smaller one directly: waking a thread costs ~1-2 ms on a loaded machine,
+#: about what a small solve costs, and a Ctrl-C waits at most that long
+THREAD_BLOCK, THREAD_NNZ = 24, 20_000
+
+
+def _long_solve(data: dict[str, Any]) -> bool:
+    return data["A"].nnz > THREAD_NNZ or any(kind == "psd" and k > THREAD_BLOCK for kind, k in data["cones"])
+
+
 def _clarabel_solve(data: dict[str, Any], settings: dict[str, Any]) -> tuple[str, np.ndarray | None, int, float]:
     """Clarabel on the assembled conic data (its default direct solver choice is kept)."""
     import clarabel
@@ -727,7 +737,7 @@ def _clarabel_solve(data: dict[str, Any], settings: dict[str, Any]) -> tuple[str
         setattr(s, key, val)
     P = sp.triu(data["P"]).tocsc()
     solver = clarabel.DefaultSolver(P, data["q"], data["A"], data["b"], cones, s)
-    sol = _interruptible(solver.solve)
+    sol = _interruptible(solver.solve) if _long_solve(data) else solver.solve()
     status = _CLARABEL_STATUS.get(str(sol.status), "numerical_error")
     x = np.asarray(sol.x, dtype=float) if sol.x is not None else None
     return status, x, int(sol.iterations), float(sol.solve_time)

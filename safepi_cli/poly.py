@@ -54,11 +54,18 @@ def unique_monomials(exps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     deg = exps.sum(axis=1)
     radix = exps.max(axis=0) + 1
     if float(deg.max() + 1) * float(np.prod(radix.astype(float))) < 2.0**62:
-        key = deg.copy()
+        key = deg
         for j in range(exps.shape[1]):
             key = key * radix[j] + exps[:, j]
-        _, first, inv = np.unique(key, return_index=True, return_inverse=True)
-        return exps[first], inv.reshape(-1)
+        # np.unique(key, return_index=True, return_inverse=True) without its overhead (small arrays, many calls)
+        order = np.argsort(key, kind="stable")
+        sk = key[order]
+        first = np.empty(sk.size, dtype=bool)
+        first[0] = True
+        np.not_equal(sk[1:], sk[:-1], out=first[1:])
+        inv = np.empty(sk.size, dtype=np.int64)
+        inv[order] = np.cumsum(first) - 1
+        return exps[order[first]], inv
     uniq, inv = np.unique(exps, axis=0, return_inverse=True)
     order = graded_order(uniq)
     rank = np.empty_like(order)

@@ -60,7 +60,41 @@ def lyapunov(n: int, d: int) -> dict:
     prog.add_sos(-V.lie(f) - EPS * norm2, "V_dec")
     res = prog.solve()
     wall = time.perf_counter() - t0
-    return _row(prog, res, wall)
+    row = _row(prog, res, wall)
+    if d == 4:  # the anchors' comparison (degree 6 on the full basis runs for minutes at n >= 5)
+        row["raw"], row["raw_grams"] = raw_full_basis(n, d)
+    return row
+
+
+def raw_full_basis(n: int, d: int) -> tuple[float, list[int]]:
+    """Raw Clarabel on the full basis: the same search with Gram blocks on every monomial of degree <= half
+    the degree (no Newton pruning, no reduction), the conic data handed to Clarabel; returns Clarabel's own
+    time (its setup plus its solve, not the assembly) and the block sizes (Drake's unpruned 28 + 84 at n = 6)."""
+    import clarabel
+    import scipy.sparse as sp
+
+    from safepi_cli.poly import Poly, monomials_of_degree
+    from safepi_cli.sos import SOSProgram
+
+    names = tuple(f"x{i + 1}" for i in range(n))
+    f = field(n)
+    norm2 = sum((Poly.variable(names, v) ** 2 for v in names), Poly.zero(names))
+    prog = SOSProgram(names, reduce=False)
+    V = prog.new_poly(monomials_of_degree(n, 2, d), name="V")
+    b1, b2 = monomials_of_degree(n, 0, d // 2), monomials_of_degree(n, 0, (d + 2) // 2)
+    prog.add_equality(V - EPS * norm2 - prog.new_sos(b1, "S1"))
+    prog.add_equality(-V.lie(f) - EPS * norm2 - prog.new_sos(b2, "S2"))
+    data = prog._conic()
+    cones = [{"zero": clarabel.ZeroConeT, "psd": clarabel.PSDTriangleConeT}[k](m) for k, m in data["cones"]]
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    t = time.perf_counter()
+    solver = clarabel.DefaultSolver(sp.triu(data["P"]).tocsc(), data["q"], data["A"], data["b"], cones, st)
+    sol = solver.solve()
+    raw = time.perf_counter() - t
+    if str(sol.status) != "Solved":
+        raise RuntimeError(f"raw full-basis program: {sol.status}")
+    return raw, [b1.shape[0], b2.shape[0]]
 
 
 def sos_check(n: int, d: int, seed: int = 0) -> dict:
@@ -100,6 +134,14 @@ def _row(prog, res, wall: float) -> dict:
 PROGRAMS = {"lyapunov": lyapunov, "sos_check": sos_check}
 
 
+def _raw(r: dict) -> str:
+    if "raw" not in r:
+        return f"{'':>14} {'':>8}"
+    total = r["formulate"] + r["compile"] + r["solve"]
+    blocks = "+".join(map(str, r["raw_grams"]))
+    return f"{r['raw']:>7.3f} [{blocks}]".rjust(14) + f" {total / r['raw']:>8.2f}"
+
+
 def run_case(program: str, n: int, d: int, timeout: float) -> dict | None:
     """Run one case in a fresh interpreter (so imports and caches do not leak between cases)."""
     cmd = [sys.executable, __file__, "--case", program, str(n), str(d)]
@@ -124,7 +166,7 @@ def main() -> None:
         print(json.dumps(PROGRAMS[prog](n, d)))
         return
 
-    head = f"{'n':>2} {'deg':>3} {'program':<10} {'gram blocks':<12} {'formulate':>9} {'compile':>8} {'clarabel':>8} {'ratio':>6} {'iters':>5}  status"
+    head = f"{'n':>2} {'deg':>3} {'program':<10} {'gram blocks':<12} {'formulate':>9} {'compile':>8} {'clarabel':>8} {'ratio':>6} {'iters':>5}  {'raw full':>14} {'ours/raw':>8}  status"
     print(head)
     print("-" * len(head))
     skipped: list[str] = []
@@ -149,11 +191,13 @@ def main() -> None:
                 grams = "+".join(str(g) for g in r["grams"])
                 print(
                     f"{n:>2} {d:>3} {program:<10} {grams:<12} {r['formulate']:>9.3f} {r['compile']:>8.3f} "
-                    f"{r['solve']:>8.3f} {r['ratio']:>6.2f} {r['iters']!s:>5}  {r['status']}",
+                    f"{r['solve']:>8.3f} {r['ratio']:>6.2f} {r['iters']!s:>5}  {_raw(r)}  {r['status']}",
                     flush=True,
                 )
     print()
     print("times in seconds; ratio = (formulate + compile + clarabel) / clarabel, target <= 1.15 from n = 4 up")
+    print("raw full = Clarabel's setup + solve on the unpruned full-basis program (its block sizes in brackets); "
+          "ours/raw = our whole time (formulate + compile + clarabel) over it, target <= 0.3 (Lyapunov, n = 4..6, d = 4)")
     if skipped:
         print("skipped:", "; ".join(skipped))
     ours = results.get(("lyapunov", 6, 4))

@@ -18,6 +18,7 @@ that the cache changes no answer); :func:`cache_info` counts hits, misses and di
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections import OrderedDict
 from collections.abc import Callable
@@ -30,12 +31,28 @@ import scipy.sparse as sp
 from .poly import unique_monomials
 
 
-class _Cache:
-    """A bounded LRU map with hit / miss counts."""
+def _nbytes(value: Any) -> int:
+    """Bytes held by the arrays of a cached value (arrays, sparse matrices, dataclasses, tuples, dicts)."""
+    if isinstance(value, np.ndarray):
+        return int(value.nbytes)
+    if sp.issparse(value):
+        return sum(int(getattr(value, a).nbytes) for a in ("data", "indices", "indptr") if hasattr(value, a))
+    if isinstance(value, (tuple, list)):
+        return sum(_nbytes(v) for v in value)
+    if isinstance(value, dict):
+        return sum(_nbytes(v) for v in value.values())
+    if hasattr(value, "__dict__"):
+        return _nbytes(vars(value))
+    return 0
 
-    def __init__(self, name: str, maxsize: int) -> None:
-        self.name, self.maxsize = name, maxsize
-        self.data: OrderedDict[Any, Any] = OrderedDict()
+
+class _Cache:
+    """A bounded LRU map (entries and bytes) with hit / miss counts."""
+
+    def __init__(self, name: str, maxsize: int, max_bytes: int = 128 << 20) -> None:
+        self.name, self.maxsize, self.max_bytes = name, maxsize, max_bytes
+        self.data: OrderedDict[Any, tuple[Any, int]] = OrderedDict()
+        self.bytes = 0
         self.hits = self.misses = 0
         self.seen: set[int] = set()  # hashes of every key asked for (distinct structures, cached or not)
 
@@ -47,12 +64,17 @@ class _Cache:
         if key in self.data:
             self.hits += 1
             self.data.move_to_end(key)
-            return self.data[key]
+            return self.data[key][0]
         self.misses += 1
         val = build()
-        self.data[key] = val
-        if len(self.data) > self.maxsize:
-            self.data.popitem(last=False)
+        size = _nbytes(val)
+        if size > self.max_bytes // 4:  # a huge structure is not kept (it would evict everything else)
+            return val
+        self.data[key] = (val, size)
+        self.bytes += size
+        while len(self.data) > self.maxsize or self.bytes > self.max_bytes:
+            _, (_, old) = self.data.popitem(last=False)
+            self.bytes -= old
         return val
 
 
@@ -72,19 +94,21 @@ def reset() -> None:
     """Empty the caches and zero their counts."""
     for c in _CACHES.values():
         c.data.clear()
+        c.bytes = 0
         c.seen.clear()
         c.hits = c.misses = 0
 
 
 def cache_info() -> dict[str, dict[str, int]]:
     """Hits, misses, entries and distinct keys per cache (``pattern`` distinct: the program structures assembled)."""
-    return {name: {"hits": c.hits, "misses": c.misses, "size": len(c.data), "distinct": len(c.seen)}
+    return {name: {"hits": c.hits, "misses": c.misses, "size": len(c.data), "bytes": c.bytes, "distinct": len(c.seen)}
             for name, c in _CACHES.items()}
 
 
 def array_key(*arrays: np.ndarray) -> tuple:
-    """A hashable key of integer arrays (shape and bytes)."""
-    return tuple((a.shape, a.dtype.str, np.ascontiguousarray(a).tobytes()) for a in arrays)
+    """A hashable key of arrays: shape, dtype and a 128-bit BLAKE2 digest of the bytes (keys stay small)."""
+    return tuple((a.shape, a.dtype.str, hashlib.blake2b(np.ascontiguousarray(a).tobytes(), digest_size=16).digest())
+                 for a in arrays)
 
 
 def cached(name: str, key: Any, build: Callable[[], Any]) -> Any:
@@ -201,7 +225,9 @@ class Pattern:
     def matrix(self, vals: np.ndarray) -> sp.csc_matrix:
         data = np.bincount(self.slot, weights=vals, minlength=self.indices.size) if self.slot.size else \
             np.zeros(self.indices.size)
-        M = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
+        # the matrix owns copies of the pattern: a consumer that edits it in place cannot corrupt the cache
+        M = sp.csc_matrix((data, self.indices.copy(), self.indptr.copy()), shape=self.shape)
+        M.has_sorted_indices = True  # unique keys in column-major order: sorted, no duplicates
         return M
 
 

@@ -144,3 +144,14 @@ def test_structure_cache_returns_the_fresh_answer(margin: float, reduce: bool) -
         for k, v in cold.values.items():
             assert np.max(np.abs(other.values[k] - v), initial=0.0) <= 1e-9
         assert abs(other.objective - cold.objective) <= 1e-9
+
+
+def test_cache_bounds_entries_and_bytes() -> None:
+    """The LRU keeps at most its entry count and byte budget, and never keeps a value above a quarter of it."""
+    c = structure._Cache("t", maxsize=3, max_bytes=8000)
+    for i in range(5):
+        c.get(i, lambda: np.zeros(100))  # 800 bytes each
+    assert len(c.data) == 3 and c.bytes == 2400 and list(c.data) == [2, 3, 4]
+    c.get("big", lambda: np.zeros(300))  # 2400 bytes > 8000 / 4: returned, not kept
+    assert "big" not in c.data and c.misses == 6
+    assert c.get(4, lambda: None).shape == (100,) and c.hits == 1

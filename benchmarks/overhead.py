@@ -12,6 +12,10 @@ applied, as ``safepi batch`` does). Columns:
 ``ratio``       wall / clarabel (the issue-11 target: <= 4 on example1, <= 5 everywhere);
 ``scs``         time in the SCS fallback (``sos._cvxpy_solve``), not part of ``clarabel``;
 ``ratio-scs``   (wall - scs) / clarabel: the overhead of the Clarabel path alone;
+``ms/prog``     per SOS program, milliseconds outside Clarabel and SCS: its formulation plus its solve call
+                (assembly, reduction, Gram records) minus the solvers' time;
+``outside``     seconds of the wall outside the SOS programs (per-iterate verification, result writes, safe-set
+                measures, policy algebra);
 ``programs``    SOS programs solved (``stats.programs``); ``structures``: distinct conic-matrix patterns
                 assembled (distinct keys of :func:`safepi_cli.structure.pattern`); ``int V``: of the last iterate.
 
@@ -58,7 +62,7 @@ def child(root: str, path: str, profile: str, no_cache: bool, repeat: int) -> di
         structure = None  # the editable install's finder supplied this checkout's module to another checkout
     if structure is not None and no_cache:
         structure.set_caching(False)
-    acc = {"clarabel": 0.0, "internal": 0.0, "scs": 0.0}
+    acc = {"clarabel": 0.0, "internal": 0.0, "scs": 0.0, "programs_s": 0.0}
     real = clarabel.DefaultSolver
 
     class Timed:
@@ -88,6 +92,16 @@ def child(root: str, path: str, profile: str, no_cache: bool, repeat: int) -> di
             acc["scs"] += time.perf_counter() - t
 
     sos._cvxpy_solve = timed_cvx
+    prog_solve = sos.SOSProgram.solve
+
+    def timed_solve(self: object, *args: object, **kw: object) -> object:
+        t = time.perf_counter()
+        try:
+            return prog_solve(self, *args, **kw)
+        finally:
+            acc["programs_s"] += time.perf_counter() - t
+
+    sos.SOSProgram.solve = timed_solve
     with tempfile.TemporaryDirectory() as out:
         pipeline.solve(api.load_problem(TINY), out, force=True)  # warm: imports, Clarabel's first solve
         raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
@@ -107,6 +121,7 @@ def child(root: str, path: str, profile: str, no_cache: bool, repeat: int) -> di
     wall, acc, res, distinct = best
     its = res.result.iterates
     return {"wall": wall, **acc, "programs": int(res.result.stats.get("programs", 0)),
+            "formulate": float(res.result.stats.get("formulate", 0.0)),
             "structures": distinct,
             "status": res.result.status, "int_V": its[-1].int_V if its else None}
 
@@ -144,7 +159,7 @@ def main() -> int:
     variants = [("cache", ROOT, False)] + ([("nocache", ROOT, True)] if a.no_cache else []) + \
         ([("base", Path(a.base).resolve(), False)] if a.base else [])
     head = f"{'problem':<26} {'variant':<8} {'wall':>7} {'clarabel':>8} {'ratio':>6} {'scs':>6} {'ratio-scs':>9} " \
-           f"{'programs':>8} {'structures':>10} {'status':<10} {'int V':>12}"
+           f"{'ms/prog':>7} {'outside':>7} {'programs':>8} {'structures':>10} {'status':<10} {'int V':>12}"
     print(head)
     print("-" * len(head))
     rows = []
@@ -159,9 +174,11 @@ def main() -> int:
             clar = max(r["clarabel"], 1e-12)
             iv = f"{r['int_V']:.9g}" if r["int_V"] is not None else "-"
             st = "-" if r["structures"] is None else str(r["structures"])
+            in_progs = r.get("programs_s", 0.0) + r.get("formulate", 0.0)
+            per = (in_progs - r["clarabel"] - r["scs"]) / max(r["programs"], 1) * 1e3 if "programs_s" in r else float("nan")
             print(f"{p.stem:<26} {name:<8} {r['wall']:7.2f} {r['clarabel']:8.3f} {r['wall'] / clar:6.1f} {r['scs']:6.2f} "
-                  f"{(r['wall'] - r['scs']) / clar:9.1f} {r['programs']:8d} {st:>10} {r['status']:<10} {iv:>12}",
-                  flush=True)
+                  f"{(r['wall'] - r['scs']) / clar:9.1f} {per:7.2f} {r['wall'] - in_progs:7.2f} {r['programs']:8d} {st:>10} "
+                  f"{r['status']:<10} {iv:>12}", flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1), encoding="utf-8")
     print("wall = in-process pipeline.solve (imports and a warm-up excluded); clarabel = DefaultSolver setup + solve;"

@@ -45,9 +45,6 @@ class Coo:
     def nnz(self) -> int:
         return int(self.val.size)
 
-    def blocks(self) -> set[int]:
-        return set(np.unique(self.blk).tolist())
-
     def scaled(self, c: float) -> Coo:
         return Coo(self.row, self.blk, self.col, self.val * c)
 

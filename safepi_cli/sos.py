@@ -245,7 +245,6 @@ class _Layout:
         return out
 
 
-
 class SOSProgram:
     """An SOS program: polynomial decision variables, SOS and equality constraints, an objective.
 

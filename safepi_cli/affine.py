@@ -105,10 +105,11 @@ class Coo:
         """``sum val * values[blk][col]`` per row."""
         if not self.nnz:
             return np.zeros(nrows)
-        x = np.empty(self.nnz)
-        for b in np.unique(self.blk).tolist():
-            sel = self.blk == b
-            x[sel] = np.asarray(values[b], dtype=float)[self.col[sel]]
+        used = np.unique(self.blk)
+        parts = [np.asarray(values[int(b)], dtype=float).reshape(-1) for b in used]
+        base = np.zeros(int(used[-1]) + 1, dtype=np.int64)
+        base[used] = np.cumsum([0] + [v.size for v in parts[:-1]])
+        x = np.concatenate(parts)[base[self.blk] + self.col]
         return np.bincount(self.row, weights=self.val * x, minlength=nrows)
 
     def in_block(self, blk: int, nrows: int, ncols: int) -> np.ndarray:

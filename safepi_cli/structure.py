@@ -228,6 +228,8 @@ class Pattern:
         # the matrix owns copies of the pattern: a consumer that edits it in place cannot corrupt the cache
         M = sp.csc_matrix((data, self.indices.copy(), self.indptr.copy()), shape=self.shape)
         M.has_sorted_indices = True  # unique keys in column-major order: sorted, no duplicates
+        if not data.all():  # entries that cancel exactly are not handed to the solver as structural nonzeros
+            M.eliminate_zeros()
         return M
 
 

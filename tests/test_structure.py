@@ -155,3 +155,28 @@ def test_cache_bounds_entries_and_bytes() -> None:
     c.get("big", lambda: np.zeros(300))  # 2400 bytes > 8000 / 4: returned, not kept
     assert "big" not in c.data and c.misses == 6
     assert c.get(4, lambda: None).shape == (100,) and c.hits == 1
+
+
+def test_synthesis_with_and_without_the_caches_is_the_same() -> None:
+    """Example 1 (2 iterations) with the structure caches on, and with every structure built afresh: the same
+    iterates, V and h coefficients to 1e-9."""
+    from pathlib import Path
+
+    from safepi_cli.api import load_problem
+    from safepi_cli.synthesis import Synthesis
+
+    path = Path(__file__).resolve().parents[1] / "problems" / "example1.yaml"
+    caps = {"max_iterations": 2, "alternation_rounds": 2, "barrier_rounds": 2}
+    runs = []
+    try:
+        for on in (True, False):
+            structure.set_caching(on)
+            runs.append(Synthesis(load_problem(path, caps)).run())
+    finally:
+        structure.set_caching(True)
+    a, b = runs
+    assert a.status == b.status and len(a.iterates) == len(b.iterates) == 3
+    for ia, ib in zip(a.iterates, b.iterates):
+        assert ia.V.exps.tolist() == ib.V.exps.tolist() and ia.h.exps.tolist() == ib.h.exps.tolist()
+        assert np.max(np.abs(ia.V.coefs - ib.V.coefs)) <= 1e-9 and np.max(np.abs(ia.h.coefs - ib.h.coefs)) <= 1e-9
+        assert abs(ia.int_V - ib.int_V) <= 1e-9

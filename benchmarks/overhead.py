@@ -20,7 +20,8 @@ applied, as ``safepi batch`` does). Columns:
                 assembled (distinct keys of :func:`safepi_cli.structure.pattern`); ``int V``: of the last iterate.
 
 ``--repeat N`` runs each problem N times per variant (structure caches emptied before each run) and reports
-the fastest: the machine is shared, and the minimum is the least disturbed measurement.
+the fastest: the machine is shared, and the minimum is the least disturbed measurement. ``--keep-cache`` keeps
+the structure caches between those runs (a long-lived process, e.g. a sweep worker, solving the problem again).
 
 Variants: ``cache`` (this checkout), ``nocache`` (``--no-cache``: :func:`safepi_cli.structure.set_caching`
 off, every structure built afresh) and ``base`` (``--base PATH``: another checkout, e.g. ``git archive`` of
@@ -43,7 +44,7 @@ TINY = {"name": "warmup", "states": ["x"], "inputs": ["u"], "dynamics": {"x": "-
         "degrees": {"value": 2, "barrier": 2, "safe_input": 1}, "options": {"max_iterations": 1}}
 
 
-def child(root: str, path: str, profile: str, no_cache: bool, repeat: int) -> dict:
+def child(root: str, path: str, profile: str, no_cache: bool, repeat: int, keep: bool = False) -> dict:
     """Run one problem in this process (``root``: the checkout to import) and return its measurements."""
     sys.path.insert(0, root)
     import clarabel
@@ -107,10 +108,10 @@ def child(root: str, path: str, profile: str, no_cache: bool, repeat: int) -> di
         raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
         prob = api.load_problem(path, profile_overrides(raw.get("options"), profile) or None)
         best = None
-        for _ in range(max(1, repeat)):  # the fastest of ``repeat`` runs, each with cold structure caches
+        for i in range(max(1, repeat)):  # the fastest of ``repeat`` runs, each with cold structure caches
             for k in acc:
                 acc[k] = 0.0
-            if structure is not None:
+            if structure is not None and (i == 0 or not keep):  # --keep-cache: later runs meet the first's structures
                 structure.reset()
             t = time.perf_counter()
             res = pipeline.solve(prob, out, force=True)
@@ -126,9 +127,9 @@ def child(root: str, path: str, profile: str, no_cache: bool, repeat: int) -> di
             "status": res.result.status, "int_V": its[-1].int_V if its else None}
 
 
-def run(root: Path, path: Path, profile: str, no_cache: bool, repeat: int) -> dict:
+def run(root: Path, path: Path, profile: str, no_cache: bool, repeat: int, keep: bool = False) -> dict:
     cmd = [sys.executable, __file__, "--child", str(path), "--root", str(root), "--profile", profile,
-           "--repeat", str(repeat)]
+           "--repeat", str(repeat)] + (["--keep-cache"] if keep else [])
     if no_cache:
         cmd.append("--no-cache")
     out = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -148,10 +149,12 @@ def main() -> int:
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--root", default=str(ROOT), help=argparse.SUPPRESS)
     ap.add_argument("--repeat", type=int, default=1, help="runs per problem and variant; the fastest is reported")
+    ap.add_argument("--keep-cache", action="store_true",
+                    help="keep the structure caches between the repeats (a long-lived process solving a problem again)")
     ap.add_argument("--json", default=None, help="write the rows to this file")
     a = ap.parse_args()
     if a.child:
-        print(json.dumps(child(a.root, a.child, a.profile, a.no_cache, a.repeat)))
+        print(json.dumps(child(a.root, a.child, a.profile, a.no_cache, a.repeat, a.keep_cache)))
         return 0
     paths = sorted(Path(a.dir).glob("*.yaml"))
     paths = [p for p in paths if a.only is None or p.stem in a.only]
@@ -165,7 +168,7 @@ def main() -> int:
     rows = []
     for p in paths:
         for name, root, nc in variants:
-            r = run(root, p, a.profile, nc, a.repeat)
+            r = run(root, p, a.profile, nc, a.repeat, a.keep_cache)
             r.update(problem=p.stem, variant=name)
             rows.append(r)
             if "error" in r:

@@ -734,7 +734,7 @@ def _clarabel_solve(data: dict[str, Any], settings: dict[str, Any]) -> tuple[str
     s.verbose = False
     for key, val in settings.items():
         setattr(s, key, val)
-    P = sp.triu(data["P"]).tocsc()
+    P = data["P"] if data["P"].nnz == 0 else sp.triu(data["P"]).tocsc()  # (no objective square: nothing to cut)
     solver = clarabel.DefaultSolver(P, data["q"], data["A"], data["b"], cones, s)
     sol = _interruptible(solver.solve) if _long_solve(data) else solver.solve()
     status = _CLARABEL_STATUS.get(str(sol.status), "numerical_error")

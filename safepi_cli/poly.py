@@ -188,7 +188,7 @@ class Poly:
         return self.coefs[hit[0]]
 
     def as_dict(self) -> dict[tuple[int, ...], Number]:
-        return {tuple(int(v) for v in e): c for e, c in zip(self.exps, self.coefs, strict=True)}
+        return {tuple(e): c for e, c in zip(self.exps.tolist(), self.coefs, strict=True)}
 
     def is_zero(self) -> bool:
         return self.nterms == 0

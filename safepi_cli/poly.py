@@ -54,11 +54,18 @@ def unique_monomials(exps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     deg = exps.sum(axis=1)
     radix = exps.max(axis=0) + 1
     if float(deg.max() + 1) * float(np.prod(radix.astype(float))) < 2.0**62:
-        key = deg.copy()
+        key = deg
         for j in range(exps.shape[1]):
             key = key * radix[j] + exps[:, j]
-        _, first, inv = np.unique(key, return_index=True, return_inverse=True)
-        return exps[first], inv.reshape(-1)
+        # np.unique(key, return_index=True, return_inverse=True) without its overhead (small arrays, many calls)
+        order = np.argsort(key, kind="stable")
+        sk = key[order]
+        first = np.empty(sk.size, dtype=bool)
+        first[0] = True
+        np.not_equal(sk[1:], sk[:-1], out=first[1:])
+        inv = np.empty(sk.size, dtype=np.int64)
+        inv[order] = np.cumsum(first) - 1
+        return exps[order[first]], inv
     uniq, inv = np.unique(exps, axis=0, return_inverse=True)
     order = graded_order(uniq)
     rank = np.empty_like(order)
@@ -181,7 +188,7 @@ class Poly:
         return self.coefs[hit[0]]
 
     def as_dict(self) -> dict[tuple[int, ...], Number]:
-        return {tuple(int(v) for v in e): c for e, c in zip(self.exps, self.coefs, strict=True)}
+        return {tuple(e): c for e, c in zip(self.exps.tolist(), self.coefs, strict=True)}
 
     def is_zero(self) -> bool:
         return self.nterms == 0
@@ -410,15 +417,15 @@ def _monomial_value(point: Sequence[Any], exp: Iterable[int]) -> Any:
 def monomial_matrix(points: np.ndarray, exps: np.ndarray) -> np.ndarray:
     """Matrix ``M[k, i] = prod_j points[k, j] ** exps[i, j]`` (vectorized)."""
     pts = np.asarray(points, dtype=float)
-    out = np.ones((pts.shape[0], exps.shape[0]))
+    out = np.ones((exps.shape[0], pts.shape[0]))  # built transposed: gathering whole rows of powers is faster
     for j in range(exps.shape[1]):
         col = exps[:, j]
         maxk = int(col.max()) if col.size else 0
         if maxk == 0:
             continue
-        powers = pts[:, j : j + 1] ** np.arange(maxk + 1)[None, :]
-        out *= powers[:, col]
-    return out
+        powers = pts[None, :, j] ** np.arange(maxk + 1)[:, None]
+        out *= powers[col]
+    return out.T
 
 
 def moment_vector(exps: np.ndarray, box: Sequence[Sequence[Number]], exact: bool = False) -> np.ndarray:

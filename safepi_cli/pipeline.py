@@ -2,6 +2,7 @@
 
 Every iterate is verified by :mod:`safepi_cli.verify` before it is kept; the result file is
 rewritten atomically after each certified iterate, so a run that fails late keeps what it certified.
+Each iterate is encoded to JSON text once, when it is kept; a rewrite re-encodes only the small rest.
 """
 
 from __future__ import annotations
@@ -17,7 +18,16 @@ from .errors import InputError, OutputError
 from .interrupt import InterruptFlag, sigint_flag
 from .poly import quadratic_form
 from .precheck import check_problem
-from .result import ProblemData, iterate_to_json, problem_data, problem_to_json, result_to_json, write_json_atomic
+from .result import (
+    ProblemData,
+    iterate_text,
+    iterate_to_json,
+    problem_data,
+    problem_to_json,
+    result_file_text,
+    result_to_json,
+    write_bytes_atomic,
+)
 from .scaling import Scaling
 from .spec import Problem, ensure_source
 from .synthesis import Iterate, Progress, Synthesis, SynthesisResult, safe_set_size
@@ -52,6 +62,7 @@ class _Keeper:
         self.progress, self.interrupt = progress, interrupt
         self.iterates: list[Iterate] = []
         self.encoded: list[dict[str, Any]] = []
+        self.texts: list[str] = []  # the JSON text of each kept iterate (encoded once)
         self.rejections: list[str] = []
         self.verify_seconds = 0.0
 
@@ -86,6 +97,7 @@ class _Keeper:
         js["verification"] = {c.name: {"tier": c.tier, "margin": c.margin} for c in checks}
         self.iterates.append(it)
         self.encoded.append(js)
+        self.texts.append(iterate_text(js))
         self.write(SynthesisResult(self.iterates, "running", "in progress"))
         if self.progress is not None:
             self.progress({
@@ -106,7 +118,7 @@ class _Keeper:
     def write(self, res: SynthesisResult) -> dict[str, Any]:
         data = result_to_json(self.problem, res, self.encoded, self.path.parent)
         try:
-            write_json_atomic(self.path, data)
+            write_bytes_atomic(self.path, result_file_text(data, self.texts).encode("utf-8"))
         except OSError as exc:
             raise OutputError(f"{self.path}: cannot write the result: {exc.strerror or exc}") from None
         return data

@@ -257,7 +257,37 @@ def final_of(iterates: list[dict[str, Any]]) -> dict[str, Any] | None:
 
 def write_json_atomic(path: str | Path, data: Any) -> None:
     """Write JSON to a temporary file in the same directory, then rename it into place."""
-    write_bytes_atomic(path, (json.dumps(data, indent=1, allow_nan=False) + "\n").encode("utf-8"))
+    write_bytes_atomic(path, json_text(data).encode("utf-8"))
+
+
+def json_text(data: Any) -> str:
+    """The text of a JSON file as safepi writes it (indent 1, no NaN, a final newline)."""
+    return json.dumps(data, indent=1, allow_nan=False) + "\n"
+
+
+_ITERATES = "\u0000safepi:iterates\u0000"  # stands in for the iterates list while the rest is encoded
+
+
+def iterate_text(js: dict[str, Any]) -> str:
+    """One encoded iterate as it stands in the file's ``iterates`` list (so it is encoded once, not per write).
+
+    ``json.dumps(indent=1)`` writes an element of ``iterates`` two levels deep; JSON strings hold no raw newline,
+    so indenting every line of the element's own encoding by two spaces gives exactly those bytes.
+    """
+    return json.dumps(js, indent=1, allow_nan=False).replace("\n", "\n  ")
+
+
+def result_file_text(data: dict[str, Any], texts: list[str]) -> str:
+    """The text of ``data`` (a result document) with its iterates taken from ``texts`` (see :func:`iterate_text`).
+
+    Equal, byte for byte, to :func:`json_text` of ``data`` when ``texts`` encode ``data["iterates"]``: the rest of
+    the document (problem, settings, notes, final: small) is encoded again, the iterates are not.
+    """
+    head = json_text({**data, "iterates": _ITERATES})
+    slot = json.dumps("iterates") + ": " + json.dumps(_ITERATES)  # quotes in user text are escaped: unique
+    body = "[\n  " + ",\n  ".join(texts) + "\n ]" if texts else "[]"
+    i = head.rindex(slot)  # the top-level key: only numbers and polynomials follow it
+    return head[:i] + json.dumps("iterates") + ": " + body + head[i + len(slot):]
 
 
 def write_bytes_atomic(path: str | Path, content: bytes) -> None:

@@ -6,12 +6,14 @@ matrix per decision block).  ``p is SOS`` becomes ONE PSD Gram block ``Q`` on a
 Newton-polytope-pruned monomial basis ``m`` and ONE vectorized sparse equality
 ``A vec(Q) = coef(p)``.  The program is assembled into one sparse conic problem and handed
 to Clarabel directly (cvxpy's canonicalization cost ~40 ms per program, more than the solve on
-small SOS programs); SCS and MOSEK go through cvxpy, imported lazily.
+small SOS programs), or to SCS through its own API on the same data; only MOSEK goes through cvxpy
+(an optional dependency, imported when MOSEK is asked for).
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 import warnings
@@ -422,7 +424,7 @@ class SOSProgram:
 
     Everything is kept as sparse linear maps (:class:`AffinePoly`, :class:`LinForm`) and assembled
     at solve time into one conic problem ``min 1/2 x'Px + q'x  s.t.  A x + s = b, s in K`` —
-    handed to Clarabel directly, or through cvxpy for SCS and MOSEK.
+    handed to Clarabel or SCS directly, or through cvxpy for MOSEK.
 
     Parameters
     ----------
@@ -696,6 +698,8 @@ class SOSProgram:
                 warnings.simplefilter("ignore")  # "solution may be inaccurate": the status says so
                 if solver.lower() == "clarabel":
                     status, x, iters, solve_time = _clarabel_solve(data, settings or {})
+                elif solver.lower() == "scs":
+                    status, x, iters, solve_time = _scs_solve(data, settings or {})
                 else:
                     status, x, iters, solve_time = _cvxpy_solve(data, solver, settings or {})
         except (KeyboardInterrupt, SystemExit):
@@ -796,13 +800,9 @@ _CLARABEL_STATUS = {
 
 
 def _exception_status(exc: BaseException) -> str:
-    try:
-        import cvxpy as cp
-
-        if isinstance(exc, cp.error.SolverError):
-            return "numerical_error"
-    except ImportError:  # pragma: no cover
-        pass
+    cp = sys.modules.get("cvxpy")  # only the MOSEK path uses cvxpy: never import it to classify an exception
+    if cp is not None and isinstance(exc, cp.error.SolverError):
+        return "numerical_error"
     return "solver_crash"
 
 
@@ -831,9 +831,23 @@ def _interruptible(fn: Any) -> Any:
     return box["out"]
 
 
+def warm_lapack() -> None:
+    """Import the LAPACK that Clarabel's PSD cones call (SciPy's ``cython_blas`` / ``cython_lapack``).
+
+    Clarabel's Python wheel takes BLAS and LAPACK from SciPy: its first solve with a PSD cone imports
+    ``scipy.linalg`` (about 0.1 s) *inside* ``solve()``, so the cost showed up as Clarabel time. Called
+    before the first solve (and by the batch workers' forkserver, see :mod:`safepi_cli.preload`) it is an
+    import like any other, paid once per process.
+    """
+    import scipy.linalg.cython_blas  # noqa: F401
+    import scipy.linalg.cython_lapack  # noqa: F401
+
+
 def _clarabel_solve(data: dict[str, Any], settings: dict[str, Any]) -> tuple[str, np.ndarray | None, int, float]:
     """Clarabel on the assembled conic data (its default direct solver choice is kept)."""
     import clarabel
+
+    warm_lapack()
 
     cones = []
     for kind, size in data["cones"]:
@@ -851,8 +865,70 @@ def _clarabel_solve(data: dict[str, Any], settings: dict[str, Any]) -> tuple[str
     return status, x, int(sol.iterations), float(sol.solve_time)
 
 
+#: SCS's ``info["status_val"]`` (scs/include/glbopts.h); -5 (interrupted by SIGINT) is a KeyboardInterrupt
+_SCS_STATUS = {
+    1: "optimal",
+    2: "optimal_inaccurate",
+    -1: "unbounded",
+    -6: "unbounded",
+    -2: "infeasible",
+    -7: "infeasible_inaccurate",
+    -3: "numerical_error",  # indeterminate
+    -4: "numerical_error",  # failed
+}
+_SCS_SIGINT = -5
+
+
+def _scs_rows(cones: list[tuple[str, int]]) -> tuple[np.ndarray, dict[str, Any]]:
+    """Row order and cone dictionary of SCS for our rows (zero, nonneg, PSD triangles in Clarabel's layout).
+
+    SCS wants the zero rows first, then the nonnegative ones, then each PSD block as its *lower* triangle in
+    column-major order; ours (Clarabel's ``PSDTriangleConeT``) is the *upper* triangle in column-major order.
+    Both scale the off-diagonal entries by sqrt(2), so only the order changes: SCS's entry (r, c), r >= c,
+    listed by c then r, is our upper entry (c, r), at index ``r (r + 1) / 2 + c``.
+    """
+    starts, row = [], 0
+    for kind, size in cones:
+        starts.append(row)
+        row += size * (size + 1) // 2 if kind == "psd" else size
+    order: list[np.ndarray] = []
+    cone: dict[str, Any] = {"z": 0, "l": 0, "s": []}
+    for want, key in (("zero", "z"), ("nonneg", "l")):
+        for (kind, size), start in zip(cones, starts):
+            if kind == want:
+                order.append(start + np.arange(size))
+                cone[key] += size
+    for (kind, size), start in zip(cones, starts):
+        if kind == "psd":
+            c, r = np.triu_indices(size)  # c <= r, by c then r
+            order.append(start + r * (r + 1) // 2 + c)
+            cone["s"].append(size)
+    return (np.concatenate(order) if order else np.zeros(0, dtype=np.int64)), cone
+
+
+def _scs_solve(data: dict[str, Any], settings: dict[str, Any]) -> tuple[str, np.ndarray | None, int, float]:
+    """SCS through its own Python API (``scs.SCS``) on the assembled conic data, rows reordered for its cones."""
+    import scs
+
+    order, cone = _scs_rows(data["cones"])
+    A = data["A"].tocsr()[order].tocsc() if order.size else data["A"].tocsc()
+    P = sp.triu(data["P"]).tocsc() if data["P"].nnz else None
+    prob = {"A": A, "b": np.asarray(data["b"], dtype=float)[order], "c": np.asarray(data["q"], dtype=float)}
+    if P is not None:
+        prob["P"] = P
+    opts = {"verbose": False, **settings}
+    sol = _interruptible(lambda: scs.SCS(prob, cone, **opts).solve())
+    info = sol["info"]
+    if info["status_val"] == _SCS_SIGINT:
+        raise KeyboardInterrupt
+    status = _SCS_STATUS.get(int(info["status_val"]), "numerical_error")
+    x = np.asarray(sol["x"], dtype=float) if sol.get("x") is not None else None
+    seconds = (float(info.get("setup_time", 0.0)) + float(info.get("solve_time", 0.0))) / 1000.0
+    return status, x, int(info.get("iter", 0)), seconds
+
+
 def _cvxpy_solve(data: dict[str, Any], solver: str, settings: dict[str, Any]) -> tuple[str, np.ndarray | None, int | None, float]:
-    """SCS / MOSEK (or anything cvxpy knows) on the same conic data."""
+    """MOSEK (or anything else cvxpy knows) on the same conic data, through cvxpy (an optional dependency)."""
     import cvxpy as cp
 
     n = data["n"]

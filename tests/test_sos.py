@@ -173,7 +173,8 @@ class PanicException(BaseException):
 @pytest.mark.parametrize(
     ("solver", "exc", "status"),
     [
-        ("scs", cp.error.SolverError("Solver 'SCS' failed. Try another solver"), "numerical_error"),
+        ("mosek", cp.error.SolverError("Solver 'MOSEK' failed. Try another solver"), "numerical_error"),
+        ("scs", RuntimeError("boom"), "solver_crash"),
         ("clarabel", PanicException("called `Option::unwrap()` on a `None` value"), "solver_crash"),
         ("clarabel", RuntimeError("boom"), "solver_crash"),
     ],
@@ -183,8 +184,9 @@ def test_solver_failures_become_statuses(monkeypatch: pytest.MonkeyPatch, solver
     def boom(*args: object, **kwargs: object) -> None:
         raise exc
 
-    monkeypatch.setattr(cp.Problem, "solve", boom)  # the cvxpy path (SCS, MOSEK)
+    monkeypatch.setattr(cp.Problem, "solve", boom)  # the cvxpy path (MOSEK)
     monkeypatch.setattr(sos_module, "_clarabel_solve", boom)  # the direct Clarabel path
+    monkeypatch.setattr(sos_module, "_scs_solve", boom)  # the direct SCS path
     prog = SOSProgram(XY)
     prog.add_sos(parse_poly("x**2 + y**2", XY), "p")
     res = prog.solve(solver)  # must not raise
@@ -238,14 +240,14 @@ def test_scs_solver_and_unknown_status(monkeypatch: pytest.MonkeyPatch) -> None:
     def odd(self: cp.Problem, *args: object, **kwargs: object) -> None:
         self._status = "something new"
 
-    monkeypatch.setattr(cp.Problem, "solve", odd)
+    monkeypatch.setattr(cp.Problem, "solve", odd)  # the cvxpy path (MOSEK) with a status cvxpy does not list
     prog = SOSProgram(XY)
     prog.add_sos(parse_poly("x**2", XY), "p")
-    assert prog.solve("scs").status == "numerical_error"
+    assert sos_module._cvxpy_solve(prog._conic(), "mosek", {})[0] == "numerical_error"
 
 
 def test_clarabel_and_scs_agree_on_an_optimum() -> None:
-    """The direct Clarabel path and the cvxpy path solve the same conic data: max gamma for x^4 - 2x^2 is -1."""
+    """The direct Clarabel and SCS paths solve the same conic data: max gamma for x^4 - 2x^2 is -1."""
     for solver in ("clarabel", "scs"):
         prog = SOSProgram(("x",))
         gamma = prog.new_scalar("gamma")

@@ -1,0 +1,188 @@
+"""Where the loop's solver time goes: SCS fallbacks and evaluations that are thrown away.
+
+    .venv/bin/python benchmarks/waste.py [--dir problems] [--profile quick] [--only NAME ...]
+    .venv/bin/python benchmarks/waste.py --duffing 4 5        # the coupled Duffing chain of issue 11
+
+Each problem is solved in this process (``safepi_cli.pipeline.solve``, exact verification included; no simulation)
+with light instrumentation:
+
+- every ``SOSProgram.solve`` call is timed and tagged with its solver; ``scs`` is the wall of the SCS fallback
+  solves (conic data to answer, including any modelling layer);
+- every evaluation ``E(u, h)`` (:meth:`EvaluationStep.evaluate`, its retries included) is timed; it is *thrown
+  away* when its V is not the V of an iterate that was kept (a failed evaluation, a C3-constrained one whose
+  failure leads to a re-evaluation without C3, a candidate the verifier rejects, ...).
+
+Columns: ``wall`` (solve + verify + write), ``clarabel`` (sum of Clarabel's own solve times), ``scs`` and its share
+of the wall, ``evals`` (count and wall), ``thrown`` (count, wall, share of the wall). All ratios come from one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def duffing_yaml(n: int) -> str:
+    """The chain of issue 11: x_{2i-1}' = x_{2i}, x_{2i}' = -x_{2i-1} - x_{2i-1}^3 - 0.5 x_{2i} + 0.2 x_{2i+1} + u_i.
+
+    One unsafe ball, q = |x|^2, R = 1 (identity), degrees value 4, barrier 2, safe_input 3 (an odd n ends with a single
+    damped state x_n' = -x_n + u).
+    """
+    xs = [f"x{i + 1}" for i in range(n)]
+    m = (n + 1) // 2
+    us = [f"u{i + 1}" for i in range(m)]
+    dyn = []
+    for i in range(m):
+        a = 2 * i
+        if a + 1 < n:
+            nxt = f" + 0.2*x{a + 3}" if a + 2 < n else ""
+            dyn.append(f"  {xs[a]}: {xs[a + 1]}")
+            dyn.append(f"  {xs[a + 1]}: -{xs[a]} - {xs[a]}**3 - 0.5*{xs[a + 1]}{nxt} + {us[i]}")
+        else:
+            dyn.append(f"  {xs[a]}: -{xs[a]} + {us[i]}")
+    ball = " + ".join(f"({x} - 1.2)**2" if j == 0 else f"{x}**2" for j, x in enumerate(xs)) + " <= 0.09"
+    return "\n".join([
+        f"name: duffing{n}",
+        f"states: [{', '.join(xs)}]",
+        f"inputs: [{', '.join(us)}]",
+        "dynamics:", *dyn,
+        "cost:",
+        f"  q: {' + '.join(f'{x}**2' for x in xs)}",
+        "  R: 1",
+        "unsafe:",
+        f"  - {ball}",
+        f"domain: [{', '.join('[-1, 1]' for _ in xs)}]",
+        "degrees: {value: 4, barrier: 2, safe_input: 3}",
+        "options: {max_iterations: 3}",
+        "",
+    ])
+
+
+class Probe:
+    """Patches the solve and evaluation entry points to time them (one instance per run)."""
+
+    def __init__(self) -> None:
+        from safepi_cli import evaluation_step, sos, synthesis
+
+        self.mods = (sos, evaluation_step, synthesis)
+        self.solves: list[tuple[str, float, float]] = []  # solver, wall, solver's own time
+        self.evals: list[tuple[float, int | None]] = []  # wall, id of V (None: failed)
+        self.kept: set[int] = set()
+        self._orig = (sos.SOSProgram.solve, evaluation_step.EvaluationStep.evaluate, synthesis.Synthesis._emit)
+        probe = self
+        solve0, eval0, emit0 = self._orig
+
+        def solve(prog, solver="clarabel", settings=None):  # noqa: ANN001, ANN202
+            t = time.perf_counter()
+            res = solve0(prog, solver, settings)
+            probe.solves.append((solver.lower(), time.perf_counter() - t, res.solve_time))
+            return res
+
+        def evaluate(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+            t = time.perf_counter()
+            st = eval0(self, *args, **kwargs)
+            probe.evals.append((time.perf_counter() - t, id(st.values["V"]) if st.ok else None))
+            return st
+
+        def emit(self, it):  # noqa: ANN001, ANN202
+            ok = emit0(self, it)
+            if ok and it.V is not None:
+                probe.kept.add(id(it.V))
+            return ok
+
+        sos.SOSProgram.solve = solve
+        evaluation_step.EvaluationStep.evaluate = evaluate
+        synthesis.Synthesis._emit = emit
+
+    def close(self) -> None:
+        sos, evaluation_step, synthesis = self.mods
+        sos.SOSProgram.solve, evaluation_step.EvaluationStep.evaluate, synthesis.Synthesis._emit = self._orig
+
+    def row(self, name: str, status: str, wall: float, int_v: float | None) -> dict:
+        ev_wall = sum(w for w, _ in self.evals)
+        thrown = [(w, v) for w, v in self.evals if v is None or v not in self.kept]
+        scs = [w for s, w, _ in self.solves if s == "scs"]
+        return {"problem": name, "status": status, "int_V": int_v, "wall": wall,
+                "clarabel": sum(t for s, _, t in self.solves if s == "clarabel"),
+                "programs": len(self.solves), "scs_n": len(scs), "scs": sum(scs),
+                "evals_n": len(self.evals), "evals": ev_wall,
+                "thrown_n": len(thrown), "thrown": sum(w for w, _ in thrown)}
+
+
+def run_one(text: str, source: str, overrides: dict) -> dict:
+    from safepi_cli.errors import SafepiError
+    from safepi_cli.pipeline import solve
+    from safepi_cli.task import load_problem_text
+
+    prob = load_problem_text(text, source, overrides)
+    probe = Probe()
+    t0 = time.perf_counter()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = solve(prob, tmp)
+        status, iv = out.result.status, (out.result.final.int_V if out.result.final is not None else None)
+    except SafepiError as exc:
+        status, iv = f"error: {str(exc)[:40]}", None
+    finally:
+        probe.close()
+    return probe.row(prob.name, status, time.perf_counter() - t0, iv)
+
+
+def table(rows: list[dict]) -> str:
+    head = (f"{'problem':<26} {'status':<10} {'int_V':>12} {'wall':>7} {'clarabel':>8} {'progs':>5} {'scs#':>4} "
+            f"{'scs s':>6} {'scs %':>6} {'evals':>5} {'eval s':>7} {'thrown':>6} {'thrown s':>8} {'thrown %':>8}")
+    out = [head, "-" * len(head)]
+    for r in rows:
+        iv = f"{r['int_V']:.6g}" if r["int_V"] is not None else "-"
+        w = max(r["wall"], 1e-9)
+        out.append(f"{r['problem']:<26} {r['status'][:10]:<10} {iv:>12} {r['wall']:7.2f} {r['clarabel']:8.2f} "
+                   f"{r['programs']:5d} {r['scs_n']:4d} {r['scs']:6.2f} {100 * r['scs'] / w:5.1f}% {r['evals_n']:5d} "
+                   f"{r['evals']:7.2f} {r['thrown_n']:6d} {r['thrown']:8.2f} {100 * r['thrown'] / w:7.1f}%")
+    tw = sum(r["wall"] for r in rows) or 1e-9
+    out.append("-" * len(head))
+    out.append(f"{'total':<26} {'':<10} {'':>12} {tw:7.2f} {sum(r['clarabel'] for r in rows):8.2f} "
+               f"{sum(r['programs'] for r in rows):5d} {sum(r['scs_n'] for r in rows):4d} "
+               f"{sum(r['scs'] for r in rows):6.2f} {100 * sum(r['scs'] for r in rows) / tw:5.1f}% "
+               f"{sum(r['evals_n'] for r in rows):5d} {sum(r['evals'] for r in rows):7.2f} "
+               f"{sum(r['thrown_n'] for r in rows):6d} {sum(r['thrown'] for r in rows):8.2f} "
+               f"{100 * sum(r['thrown'] for r in rows) / tw:7.1f}%")
+    return "\n".join(out)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dir", default="problems")
+    ap.add_argument("--profile", default="quick", choices=("quick", "full"))
+    ap.add_argument("--only", nargs="*", default=None, help="problem names (file stems) to run")
+    ap.add_argument("--duffing", nargs="*", type=int, default=None, help="chain sizes n to run instead of the corpus")
+    a = ap.parse_args()
+    import yaml
+
+    from safepi_cli.batch import discover, profile_overrides
+
+    rows = []
+    if a.duffing is not None:
+        for n in a.duffing:
+            text = duffing_yaml(n)
+            rows.append(run_one(text, f"duffing{n}.yaml", {}))
+            print(table(rows[-1:]).splitlines()[-1 - 2], flush=True)
+    else:
+        for path in discover(a.dir):
+            if a.only and path.stem not in a.only:
+                continue
+            text = path.read_text(encoding="utf-8")
+            raw = (yaml.safe_load(text) or {}).get("options")
+            rows.append(run_one(text, str(path), profile_overrides(raw, a.profile)))
+            print(table(rows[-1:]).splitlines()[2], flush=True)
+    print()
+    print(table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-PRELOAD = ["__main__", "safepi_cli.task"]
+PRELOAD = ["__main__", "safepi_cli.task", "safepi_cli.preload"]  # the solver stack: see safepi_cli.preload
 FAULT_ENV = "SAFEPI_TEST_FAULT"  # test-only hook: "abort:LABEL,hang:LABEL" (see tests/test_executor.py)
 
 

@@ -136,8 +136,21 @@ def check_cost(problem: Problem) -> None:
         raise InputError(f"{problem.path}: cost.q is not positive definite: q = {vals[k]:.3g} at x = {_fmt(pts[k])}")
 
 
+def check_solver(problem: Problem) -> None:
+    """``options.solver: mosek`` needs the optional packages cvxpy and mosek (``pip install 'safepi[mosek]'``)."""
+    if problem.options.solver != "mosek":
+        return
+    import importlib.util
+
+    missing = [m for m in ("cvxpy", "mosek") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise InputError(f"{problem.path}: options.solver: mosek needs the package(s) {' and '.join(missing)}, which "
+                         "are not installed (pip install 'safepi[mosek]'; a MOSEK licence too), or use clarabel or scs")
+
+
 def check_problem(problem: Problem) -> None:
     """Every check of this module, cheapest first."""
+    check_solver(problem)
     check_size(problem)
     check_sets(problem)
     check_cost(problem)

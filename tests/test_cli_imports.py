@@ -5,23 +5,29 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 
-def test_cli_does_not_import_the_solver_stack() -> None:
-    code = "import safepi_cli.cli, sys; print('cvxpy' in sys.modules, 'casadi' in sys.modules, 'matplotlib' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
-    assert out.stdout.split() == ["False", "False", "False"]
+#: what `safepi --help` (and the help of every command) must not import: solvers, integrators, plotting, arrays
+HEAVY = ("cvxpy", "casadi", "matplotlib", "clarabel", "scs", "flint", "numpy", "scipy", "dask", "distributed")
 
 
-def test_help_does_not_import_the_solver_stack() -> None:
+def _imported(argv: list[str] | None) -> list[str]:
     code = (
         "import sys\n"
         "from safepi_cli.cli import app\n"
-        "try:\n"
-        "    app(['--help'])\n"
-        "except SystemExit:\n"
-        "    pass\n"
-        "print('MODS', 'cvxpy' in sys.modules, 'casadi' in sys.modules, 'matplotlib' in sys.modules)\n"
+        + (f"try:\n    app({argv!r})\nexcept SystemExit:\n    pass\n" if argv is not None else "")
+        + f"print('MODS', *[m for m in {HEAVY!r} if m in sys.modules])\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     line = [ln for ln in out.stdout.splitlines() if ln.startswith("MODS")]
-    assert line == ["MODS False False False"], out.stdout + out.stderr
+    assert len(line) == 1, out.stdout + out.stderr
+    return line[0].split()[1:]
+
+
+def test_cli_does_not_import_the_solver_stack() -> None:
+    assert _imported(None) == []
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["solve", "--help"], ["batch", "--help"], ["verify", "--help"]])
+def test_help_does_not_import_the_solver_stack(argv: list[str]) -> None:
+    assert _imported(argv) == []

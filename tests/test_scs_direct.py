@@ -91,3 +91,20 @@ def test_scs_path_does_not_import_cvxpy() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert [ln for ln in out.stdout.splitlines() if ln.startswith("RES")] == ["RES optimal False"], out.stderr
+
+
+def test_mosek_without_its_packages_is_an_input_error(tmp_path) -> None:  # noqa: ANN001
+    """MOSEK goes through cvxpy, an optional dependency: without it (or mosek) the run stops at once, exit 2."""
+    import importlib.util
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from safepi_cli.cli import app
+
+    if importlib.util.find_spec("mosek") is not None and importlib.util.find_spec("cvxpy") is not None:
+        pytest.skip("mosek is installed")
+    yaml = Path(__file__).resolve().parents[1] / "problems" / "gadp_scalar.yaml"
+    res = CliRunner().invoke(app, ["solve", str(yaml), "--solver", "mosek", "--out", str(tmp_path), "-q", "--no-plots"])
+    assert res.exit_code == 2
+    assert "options.solver: mosek needs" in res.output

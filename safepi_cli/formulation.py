@@ -110,14 +110,19 @@ class _Builder:
         return min(d, self.mult_deg) if self.mult_deg is not None else d
 
     def solve(self, prog: SOSProgram) -> SOSResult:
-        """Solve with the chosen solver; after a numerical failure retry once with SCS.
+        """Solve with the chosen solver; after a numerical failure retry once with SCS where SCS can succeed.
 
+        No retry after a certificate (``infeasible``, ``unbounded``) or an inaccurate answer, nor on programs with
+        a Gram block larger than :data:`SCS_RETRY_MAX_BLOCK` (where SCS never reaches the verifier's accuracy).
         Every program's times are added to ``stats`` (kept or not), for honest benchmarks.
         """
         res = self._timed(prog.solve(self.o.solver, self.settings))
-        if res.status in ("numerical_error", "solver_crash") and self.o.solver != "scs":
+        if res.status in ("numerical_error", "solver_crash") and self.o.solver != "scs" and \
+                max(prog.gram_sizes(), default=0) <= SCS_RETRY_MAX_BLOCK:
             # never accept a result the verifier rejects: that is checked by the caller
-            res2 = self._timed(prog.solve("scs", _solver_settings("scs") | {"max_iters": 20000}), resolve=True)
+            self.stats["scs_retries"] = self.stats.get("scs_retries", 0) + 1
+            res2 = self._timed(prog.solve("scs", _solver_settings("scs") | {"max_iters": SCS_RETRY_ITERS}),
+                               resolve=True)
             if res2.ok:
                 res2.message = f"{self.o.solver}: {res.status}; solved by scs"
                 return res2
@@ -274,6 +279,15 @@ def _solver_settings(solver: str) -> dict[str, Any]:
         return {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000}
     return {}
 
+
+#: The SCS retry after a numerical failure, as measured (issue 11; SCS through its own API, eps 1e-9, re-solving
+#: programs Clarabel solved): SCS reaches that accuracy on Gram blocks up to 20 within 3,400 iterations, and on
+#: blocks of 25 and 34 never (20,000 iterations, 9-20 s each, "optimal_inaccurate"). So no retry on programs with
+#: a larger block. The 21 retries of the corpus (blocks 6-19) stay: none ends in a kept certificate (12 answer
+#: "infeasible", 9 stop at the limit), but a lower limit changes which answer comes back and with it the path of
+#: the retries (gadp_fault_tolerant's int V changed at 5,000 iterations).
+SCS_RETRY_MAX_BLOCK = 20
+SCS_RETRY_ITERS = 20000
 
 # ---------------------------------------------------------------- the steps
 

@@ -8,6 +8,7 @@ Rows (medians over ``--repeat`` fresh processes):
 - ``import safepi_cli.cli`` and ``safepi --help``: what every command pays before it runs;
 - ``solve-stack imports``: the modules a solve imports lazily (scipy.stats's Sobol sampler, scipy.optimize,
   scipy.linalg, clarabel, scs, casadi, flint, yaml);
+- ``import cvxpy``: what the SCS fallback (through cvxpy before issue 11) added to a process;
 - ``first Clarabel solve, cold`` / ``after warm_lapack()``: Clarabel takes BLAS/LAPACK from SciPy and imports
   ``scipy.linalg`` inside its first PSD solve; :func:`safepi_cli.sos.warm_lapack` imports it before;
 - ``batch task, no preload`` / ``preloaded``: one isolated task (imports + a tiny SOS solve) forked from the
@@ -93,6 +94,9 @@ def main() -> int:
     rows.append(("import safepi_cli.cli", med(wall([py, "-c", "import safepi_cli.cli"]) for _ in range(r))))
     rows.append(("safepi --help", med(wall([safepi, "--help"]) for _ in range(r))))
     rows.append(("solve-stack imports", med(wall([py, "-c", "import numpy, scipy.sparse; " + STACK]) for _ in range(r))
+                 - med(wall([py, "-c", "import numpy, scipy.sparse"]) for _ in range(r))))
+    rows.append(("import cvxpy (paid by every process with an SCS fallback before issue 11)",
+                 med(wall([py, "-c", "import numpy, scipy.sparse, cvxpy"]) for _ in range(r))
                  - med(wall([py, "-c", "import numpy, scipy.sparse"]) for _ in range(r))))
     cold = med(reported(TINY.format(warm=""))[0] for _ in range(r))
     warm = [reported(TINY.format(warm="from safepi_cli.sos import warm_lapack; warm_lapack()")) for _ in range(r)]

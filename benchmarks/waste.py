@@ -14,6 +14,10 @@ with light instrumentation:
 
 Columns: ``wall`` (solve + verify + write), ``clarabel`` (sum of Clarabel's own solve times), ``scs`` and its share
 of the wall, ``evals`` (count and wall), ``thrown`` (count, wall, share of the wall). All ratios come from one run.
+The second table: with ``--compare``, every SCS fallback solved again on the same conic data through cvxpy (the path
+before issue 11) and whether both gave the same status; and the rule "do not attempt C3 after a C3 failure at the
+previous iterate": the C3-constrained evaluations it would skip, their wall, and how many of them held (where the
+rule would change the result).
 """
 
 from __future__ import annotations
@@ -66,12 +70,15 @@ def duffing_yaml(n: int) -> str:
 class Probe:
     """Patches the solve and evaluation entry points to time them (one instance per run)."""
 
-    def __init__(self) -> None:
+    def __init__(self, compare: bool = False) -> None:
         from safepi_cli import evaluation_step, sos, synthesis
 
+        self.compare = compare
         self.mods = (sos, evaluation_step, synthesis)
         self.solves: list[tuple[str, float, float]] = []  # solver, wall, solver's own time
+        self.scs_cvxpy: list[tuple[float, str, str]] = []  # the same SCS solves through cvxpy: wall, both statuses
         self.evals: list[tuple[float, int | None]] = []  # wall, id of V (None: failed)
+        self.c3: list[tuple[int, bool, float]] = []  # C3-constrained evaluations: id(V_prev), ok, wall
         self.kept: set[int] = set()
         self._orig = (sos.SOSProgram.solve, evaluation_step.EvaluationStep.evaluate, synthesis.Synthesis._emit)
         probe = self
@@ -81,12 +88,27 @@ class Probe:
             t = time.perf_counter()
             res = solve0(prog, solver, settings)
             probe.solves.append((solver.lower(), time.perf_counter() - t, res.solve_time))
+            if probe.compare and solver.lower() == "scs":  # the same conic data through cvxpy, as before issue 11
+                import warnings
+
+                data = prog._conic()
+                t = time.perf_counter()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    try:
+                        st = sos._cvxpy_solve(data, "scs", dict(settings or {}))[0]
+                    except Exception as exc:  # noqa: BLE001 - a failure is a status here
+                        st = type(exc).__name__
+                probe.scs_cvxpy.append((time.perf_counter() - t, res.status, st))
             return res
 
-        def evaluate(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        def evaluate(self, u, h, V_prev, allow_delta, use_c3=True):  # noqa: ANN001, ANN202
             t = time.perf_counter()
-            st = eval0(self, *args, **kwargs)
-            probe.evals.append((time.perf_counter() - t, id(st.values["V"]) if st.ok else None))
+            st = eval0(self, u, h, V_prev, allow_delta, use_c3)
+            dt = time.perf_counter() - t
+            probe.evals.append((dt, id(st.values["V"]) if st.ok else None))
+            if use_c3 and V_prev is not None and self.o.monotone != "off" and not allow_delta:
+                probe.c3.append((id(V_prev), st.ok, dt))
             return st
 
         def emit(self, it):  # noqa: ANN001, ANN202
@@ -107,20 +129,29 @@ class Probe:
         ev_wall = sum(w for w, _ in self.evals)
         thrown = [(w, v) for w, v in self.evals if v is None or v not in self.kept]
         scs = [w for s, w, _ in self.solves if s == "scs"]
-        return {"problem": name, "status": status, "int_V": int_v, "wall": wall,
+        # "skip C3 after a C3 failure at the previous iterate": the C3 attempts it would skip, and those that held
+        order: list[int] = []
+        for key, _, _ in self.c3:
+            if key not in order:
+                order.append(key)
+        failed = {key for key, ok, _ in self.c3 if not ok}
+        skip = [(ok, w) for key, ok, w in self.c3 if order.index(key) > 0 and order[order.index(key) - 1] in failed]
+        return {"c3_skip_s": sum(w for _, w in skip), "c3_skip_held": sum(1 for ok, _ in skip if ok),
+                "c3_skip_n": len(skip), "scs_cvxpy": sum(w for w, _, _ in self.scs_cvxpy),
+                "scs_same_status": sum(1 for _, a, b in self.scs_cvxpy if a == b),"problem": name, "status": status, "int_V": int_v, "wall": wall,
                 "clarabel": sum(t for s, _, t in self.solves if s == "clarabel"),
                 "programs": len(self.solves), "scs_n": len(scs), "scs": sum(scs),
                 "evals_n": len(self.evals), "evals": ev_wall,
                 "thrown_n": len(thrown), "thrown": sum(w for w, _ in thrown)}
 
 
-def run_one(text: str, source: str, overrides: dict) -> dict:
+def run_one(text: str, source: str, overrides: dict, compare: bool = False) -> dict:
     from safepi_cli.errors import SafepiError
     from safepi_cli.pipeline import solve
     from safepi_cli.task import load_problem_text
 
     prob = load_problem_text(text, source, overrides)
-    probe = Probe()
+    probe = Probe(compare)
     t0 = time.perf_counter()
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -154,12 +185,26 @@ def table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def extra_table(rows: list[dict]) -> str:
+    """SCS direct vs through cvxpy on the same data (``--compare``); the C3 rule "skip after a failure"."""
+    head = (f"{'problem':<26} {'scs direct':>10} {'scs cvxpy':>9} {'cvxpy/direct':>12} {'same status':>11} "
+            f"{'C3 skippable':>12} {'skip s':>7} {'held':>4}")
+    out = [head, "-" * len(head)]
+    for r in rows:
+        ratio = f"{r['scs_cvxpy'] / r['scs']:12.2f}" if r["scs"] > 0 and r["scs_cvxpy"] > 0 else f"{'-':>12}"
+        out.append(f"{r['problem']:<26} {r['scs']:10.2f} {r['scs_cvxpy']:9.2f} {ratio} "
+                   f"{str(r['scs_same_status']) + '/' + str(r['scs_n']):>11} {r['c3_skip_n']:12d} "
+                   f"{r['c3_skip_s']:7.2f} {r['c3_skip_held']:4d}")
+    return "\n".join(out)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dir", default="problems")
     ap.add_argument("--profile", default="quick", choices=("quick", "full"))
     ap.add_argument("--only", nargs="*", default=None, help="problem names (file stems) to run")
     ap.add_argument("--duffing", nargs="*", type=int, default=None, help="chain sizes n to run instead of the corpus")
+    ap.add_argument("--compare", action="store_true", help="re-solve every SCS fallback through cvxpy too (needs cvxpy)")
     a = ap.parse_args()
     import yaml
 
@@ -169,7 +214,7 @@ def main() -> int:
     if a.duffing is not None:
         for n in a.duffing:
             text = duffing_yaml(n)
-            rows.append(run_one(text, f"duffing{n}.yaml", {}))
+            rows.append(run_one(text, f"duffing{n}.yaml", {}, a.compare))
             print(table(rows[-1:]).splitlines()[-1 - 2], flush=True)
     else:
         for path in discover(a.dir):
@@ -177,10 +222,12 @@ def main() -> int:
                 continue
             text = path.read_text(encoding="utf-8")
             raw = (yaml.safe_load(text) or {}).get("options")
-            rows.append(run_one(text, str(path), profile_overrides(raw, a.profile)))
+            rows.append(run_one(text, str(path), profile_overrides(raw, a.profile), a.compare))
             print(table(rows[-1:]).splitlines()[2], flush=True)
     print()
     print(table(rows))
+    print()
+    print(extra_table(rows))
     return 0
 
 

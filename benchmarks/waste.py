@@ -205,10 +205,15 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", default=None, help="problem names (file stems) to run")
     ap.add_argument("--duffing", nargs="*", type=int, default=None, help="chain sizes n to run instead of the corpus")
     ap.add_argument("--compare", action="store_true", help="re-solve every SCS fallback through cvxpy too (needs cvxpy)")
+    ap.add_argument("--no-scs-retry", action="store_true", help="no SCS fallback at all (what it changes)")
     a = ap.parse_args()
     import yaml
 
+    from safepi_cli import formulation
     from safepi_cli.batch import discover, profile_overrides
+
+    if a.no_scs_retry:
+        formulation.SCS_RETRY_MAX_BLOCK = -1
 
     rows = []
     if a.duffing is not None:

@@ -110,14 +110,15 @@ class _Builder:
         return min(d, self.mult_deg) if self.mult_deg is not None else d
 
     def solve(self, prog: SOSProgram) -> SOSResult:
-        """Solve with the chosen solver; after a numerical failure retry once with SCS where SCS can succeed.
+        """Solve with the chosen solver; after a solver crash retry once with SCS where SCS can succeed.
 
-        No retry after a certificate (``infeasible``, ``unbounded``) or an inaccurate answer, nor on programs with
-        a Gram block larger than :data:`SCS_RETRY_MAX_BLOCK` (where SCS never reaches the verifier's accuracy).
-        Every program's times are added to ``stats`` (kept or not), for honest benchmarks.
+        No retry after a certificate (``infeasible``, ``unbounded``), an inaccurate answer or a numerical error
+        (see :data:`SCS_RETRY_AFTER`), nor on programs with a Gram block larger than :data:`SCS_RETRY_MAX_BLOCK`
+        (where SCS never reaches the verifier's accuracy). Every program's times are added to ``stats`` (kept or
+        not), for honest benchmarks.
         """
         res = self._timed(prog.solve(self.o.solver, self.settings))
-        if res.status in ("numerical_error", "solver_crash") and self.o.solver != "scs" and \
+        if res.status in SCS_RETRY_AFTER and self.o.solver != "scs" and \
                 max(prog.gram_sizes(), default=0) <= SCS_RETRY_MAX_BLOCK:
             # never accept a result the verifier rejects: that is checked by the caller
             self.stats["scs_retries"] = self.stats.get("scs_retries", 0) + 1
@@ -280,12 +281,15 @@ def _solver_settings(solver: str) -> dict[str, Any]:
     return {}
 
 
-#: The SCS retry after a numerical failure, as measured (issue 11; SCS through its own API, eps 1e-9, re-solving
-#: programs Clarabel solved): SCS reaches that accuracy on Gram blocks up to 20 within 3,400 iterations, and on
-#: blocks of 25 and 34 never (20,000 iterations, 9-20 s each, "optimal_inaccurate"). So no retry on programs with
-#: a larger block. The 21 retries of the corpus (blocks 6-19) stay: none ends in a kept certificate (12 answer
-#: "infeasible", 9 stop at the limit), but a lower limit changes which answer comes back and with it the path of
-#: the retries (gadp_fault_tolerant's int V changed at 5,000 iterations).
+#: The SCS retry, as measured for issue 11 (benchmarks/waste.py; SCS through its own API, eps 1e-9):
+#: - re-solving programs Clarabel solved, SCS reaches that accuracy on Gram blocks up to 20 (20 of 20, within
+#:   3,400 iterations) and on blocks of 25 and 34 never (20,000 iterations, 9-20 s each, "optimal_inaccurate");
+#: - after a Clarabel *numerical error* SCS never helped: 21 retries on the corpus (blocks 6-19) and 6 on the
+#:   Duffing chains n = 4, 5; 12 answered "infeasible" (never used), the rest stopped at 20,000 iterations, none
+#:   ended in a kept certificate, and without them every corpus result (int V, Gram matrices, status, messages,
+#:   notes) is the same while they were 20-65 % of the wall of four problems.
+#: So SCS is tried only after a solver crash (a Clarabel panic: another algorithm may not hit it), on blocks <= 20.
+SCS_RETRY_AFTER = ("solver_crash",)
 SCS_RETRY_MAX_BLOCK = 20
 SCS_RETRY_ITERS = 20000
 

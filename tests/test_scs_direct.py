@@ -108,3 +108,43 @@ def test_mosek_without_its_packages_is_an_input_error(tmp_path) -> None:  # noqa
     res = CliRunner().invoke(app, ["solve", str(yaml), "--solver", "mosek", "--out", str(tmp_path), "-q", "--no-plots"])
     assert res.exit_code == 2
     assert "options.solver: mosek needs" in res.output
+
+
+def _builder_and_program() -> tuple[object, SOSProgram, object]:
+    from pathlib import Path
+
+    from safepi_cli.formulation import _Builder
+    from safepi_cli.spec import load_problem
+
+    B = _Builder(load_problem(Path(__file__).resolve().parents[1] / "problems" / "gadp_scalar.yaml"))
+    prog = SOSProgram(("x",))
+    gamma = prog.new_scalar("gamma")
+    prog.add_sos(AffinePoly.from_poly(parse_poly("x**6 - 3*x**2", ("x",))) - gamma, "p")
+    prog.minimize(-prog.linear(gamma, np.array([1.0])))
+    return B, prog, gamma
+
+
+def test_no_scs_retry_after_a_numerical_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Clarabel numerical error stands (SCS never helped there: see formulation.SCS_RETRY_AFTER)."""
+    import safepi_cli.sos as sos_module
+
+    monkeypatch.setattr(sos_module, "_clarabel_solve", lambda data, settings: ("numerical_error", None, 5, 0.0))
+    B, prog, _ = _builder_and_program()
+    res = B.solve(prog)
+    assert res.status == "numerical_error" and res.solver == "clarabel"
+    assert B.stats.get("scs_retries", 0) == 0
+
+
+def test_scs_retry_after_a_crash_finds_the_minimum(monkeypatch: pytest.MonkeyPatch) -> None:
+    """After a Clarabel crash SCS solves the same program: max gamma with x^6 - 3x^2 - gamma SOS is -2."""
+    import safepi_cli.sos as sos_module
+
+    def crash(data: object, settings: object) -> None:
+        raise RuntimeError("panic")
+
+    monkeypatch.setattr(sos_module, "_clarabel_solve", crash)
+    B, prog, gamma = _builder_and_program()
+    res = B.solve(prog)
+    assert res.ok and res.solver == "scs" and "solved by scs" in res.message
+    assert res.scalar(gamma) == pytest.approx(-2.0, abs=1e-5)
+    assert B.stats["scs_retries"] == 1

@@ -198,6 +198,38 @@ def extra_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def ab(a: argparse.Namespace, discover, profile_overrides, yaml) -> int:  # noqa: ANN001
+    """Old and new SCS retry rule, alternately per problem, in this one process."""
+    from safepi_cli import formulation
+
+    new = (formulation.SCS_RETRY_AFTER, formulation.SCS_RETRY_MAX_BLOCK)
+    old = (("numerical_error", "solver_crash"), 10**9)
+    out = [f"{'problem':<26} {'int_V old':>14} {'int_V new':>14} {'wall old':>8} {'wall new':>8} {'old/new':>7} "
+           f"{'scs old':>7} {'scs% old':>8}"]
+    tot = [0.0, 0.0]
+    for path in discover(a.dir):
+        if a.only and path.stem not in a.only:
+            continue
+        text = path.read_text(encoding="utf-8")
+        ov = profile_overrides((yaml.safe_load(text) or {}).get("options"), a.profile)
+        r = {}
+        for tag, rule in (("old", old), ("new", new)):
+            formulation.SCS_RETRY_AFTER, formulation.SCS_RETRY_MAX_BLOCK = rule
+            r[tag] = run_one(text, str(path), ov)
+        formulation.SCS_RETRY_AFTER, formulation.SCS_RETRY_MAX_BLOCK = new
+        o, n = r["old"], r["new"]
+        tot[0] += o["wall"]
+        tot[1] += n["wall"]
+        fmt = lambda v: f"{v:.9g}" if v is not None else "-"  # noqa: E731
+        out.append(f"{o['problem']:<26} {fmt(o['int_V']):>14} {fmt(n['int_V']):>14} {o['wall']:8.2f} {n['wall']:8.2f} "
+                   f"{o['wall'] / max(n['wall'], 1e-9):7.2f} {o['scs']:7.2f} {100 * o['scs'] / max(o['wall'], 1e-9):7.1f}%")
+        print(out[-1], flush=True)
+    out.append(f"{'total':<26} {'':>14} {'':>14} {tot[0]:8.2f} {tot[1]:8.2f} {tot[0] / max(tot[1], 1e-9):7.2f}")
+    print()
+    print("\n".join(out))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dir", default="problems")
@@ -206,6 +238,9 @@ def main() -> int:
     ap.add_argument("--duffing", nargs="*", type=int, default=None, help="chain sizes n to run instead of the corpus")
     ap.add_argument("--compare", action="store_true", help="re-solve every SCS fallback through cvxpy too (needs cvxpy)")
     ap.add_argument("--no-scs-retry", action="store_true", help="no SCS fallback at all (what it changes)")
+    ap.add_argument("--ab", action="store_true",
+                    help="each problem twice, alternately: the SCS retry of before issue 11 (after every numerical error, "
+                         "any block) and today's; prints the wall ratio per problem")
     a = ap.parse_args()
     import yaml
 
@@ -216,6 +251,8 @@ def main() -> int:
         formulation.SCS_RETRY_MAX_BLOCK = -1
 
     rows = []
+    if a.ab:
+        return ab(a, discover, profile_overrides, yaml)
     if a.duffing is not None:
         for n in a.duffing:
             text = duffing_yaml(n)

@@ -284,10 +284,10 @@ def _solver_settings(solver: str) -> dict[str, Any]:
 #: The SCS retry, as measured for issue 11 (benchmarks/waste.py; SCS through its own API, eps 1e-9):
 #: - re-solving programs Clarabel solved, SCS reaches that accuracy on Gram blocks up to 20 (20 of 20, within
 #:   3,400 iterations) and on blocks of 25 and 34 never (20,000 iterations, 9-20 s each, "optimal_inaccurate");
-#: - after a Clarabel *numerical error* SCS never helped: 21 retries on the corpus (blocks 6-19) and 6 on the
-#:   Duffing chains n = 4, 5; 12 answered "infeasible" (never used), the rest stopped at 20,000 iterations, none
-#:   ended in a kept certificate, and without them every corpus result (int V, Gram matrices, status, messages,
-#:   notes) is the same while they were 20-65 % of the wall of four problems.
+#: - after a Clarabel *numerical error* SCS never helped: 21 retries on the corpus (blocks 6-19: 12 answered
+#:   "infeasible", never used; 9 stopped at 20,000 iterations) and 6 on the Duffing chains n = 4, 5 (blocks above
+#:   20); none ended in a kept certificate, and without them every corpus result (int V, Gram matrices, status,
+#:   messages, notes) is the same, while they were 25-78 % of the wall of four problems.
 #: So SCS is tried only after a solver crash (a Clarabel panic: another algorithm may not hit it), on blocks <= 20.
 SCS_RETRY_AFTER = ("solver_crash",)
 SCS_RETRY_MAX_BLOCK = 20

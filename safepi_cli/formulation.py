@@ -90,7 +90,8 @@ class _Builder:
         self.margin_scale = 1.0
         self.reduce = False
         self.stats: dict[str, float] = {"programs": 0, "formulate": 0.0, "compile": 0.0, "solve": 0.0, "retries": 0,
-                                        **{f"removed_{s}": 0 for s in STAGES}, "forced_coefficients": 0}
+                                        "scs_retries": 0, **{f"removed_{s}": 0 for s in STAGES},
+                                        "forced_coefficients": 0}
 
     # ------------------------------------------------------------ pieces
     def program(self) -> SOSProgram:

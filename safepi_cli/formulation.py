@@ -90,7 +90,8 @@ class _Builder:
         self.margin_scale = 1.0
         self.reduce = False
         self.stats: dict[str, float] = {"programs": 0, "formulate": 0.0, "compile": 0.0, "solve": 0.0, "retries": 0,
-                                        **{f"removed_{s}": 0 for s in STAGES}, "forced_coefficients": 0}
+                                        "scs_retries": 0, **{f"removed_{s}": 0 for s in STAGES},
+                                        "forced_coefficients": 0}
 
     # ------------------------------------------------------------ pieces
     def program(self) -> SOSProgram:
@@ -110,14 +111,20 @@ class _Builder:
         return min(d, self.mult_deg) if self.mult_deg is not None else d
 
     def solve(self, prog: SOSProgram) -> SOSResult:
-        """Solve with the chosen solver; after a numerical failure retry once with SCS.
+        """Solve with the chosen solver; after a solver crash retry once with SCS where SCS can succeed.
 
-        Every program's times are added to ``stats`` (kept or not), for honest benchmarks.
+        No retry after a certificate (``infeasible``, ``unbounded``), an inaccurate answer or a numerical error
+        (see :data:`SCS_RETRY_AFTER`), nor on programs with a Gram block larger than :data:`SCS_RETRY_MAX_BLOCK`
+        (where SCS never reaches the verifier's accuracy). Every program's times are added to ``stats`` (kept or
+        not), for honest benchmarks.
         """
         res = self._timed(prog.solve(self.o.solver, self.settings))
-        if res.status in ("numerical_error", "solver_crash") and self.o.solver != "scs":
+        if res.status in SCS_RETRY_AFTER and self.o.solver != "scs" and \
+                max(prog.gram_sizes(), default=0) <= SCS_RETRY_MAX_BLOCK:
             # never accept a result the verifier rejects: that is checked by the caller
-            res2 = self._timed(prog.solve("scs", _solver_settings("scs") | {"max_iters": 20000}), resolve=True)
+            self.stats["scs_retries"] = self.stats.get("scs_retries", 0) + 1
+            res2 = self._timed(prog.solve("scs", _solver_settings("scs") | {"max_iters": SCS_RETRY_ITERS}),
+                               resolve=True)
             if res2.ok:
                 res2.message = f"{self.o.solver}: {res.status}; solved by scs"
                 return res2
@@ -274,6 +281,18 @@ def _solver_settings(solver: str) -> dict[str, Any]:
         return {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000}
     return {}
 
+
+#: The SCS retry, as measured for issue 11 (benchmarks/waste.py; SCS through its own API, eps 1e-9):
+#: - re-solving programs Clarabel solved, SCS reaches that accuracy on Gram blocks up to 20 (20 of 20, within
+#:   3,400 iterations) and on blocks of 25 and 34 never (20,000 iterations, 9-20 s each, "optimal_inaccurate");
+#: - after a Clarabel *numerical error* SCS never helped: 21 retries on the corpus (blocks 6-19: 12 answered
+#:   "infeasible", never used; 9 stopped at 20,000 iterations) and 6 on the Duffing chains n = 4, 5 (blocks above
+#:   20); none ended in a kept certificate, and without them every corpus result (int V, Gram matrices, status,
+#:   messages, notes) is the same, while they were 25-78 % of the wall of four problems.
+#: So SCS is tried only after a solver crash (a Clarabel panic: another algorithm may not hit it), on blocks <= 20.
+SCS_RETRY_AFTER = ("solver_crash",)
+SCS_RETRY_MAX_BLOCK = 20
+SCS_RETRY_ITERS = 20000
 
 # ---------------------------------------------------------------- the steps
 

@@ -164,7 +164,8 @@ class Filter:
     u: Any  # the filtered input
     residual: Any  # a + b u: >= 0 where the filter met its constraint
     feasible: Any  # 1 where the QP is feasible, else 0
-    qp: Any = None  # the QP solver the expressions call (:class:`BoundedQP`): kept alive with them
+    qp: Any = None  # (:class:`BoundedQP`, its CasADi callback) the expressions call: kept alive with them; its
+    # ``failed`` counts the evaluations where Clarabel failed (the run is then reported as solver_failed)
 
 
 def saturate(u: Any, bounds: np.ndarray | None) -> Any:
@@ -194,6 +195,15 @@ class BoundedQP:
         self.lo, self.hi = np.asarray(bounds[:, 0], dtype=float), np.asarray(bounds[:, 1], dtype=float)
         self.m = self.R.shape[0]
         self.solves = 0
+        self.failed = 0  # evaluations of the closed loop where Clarabel failed (:meth:`applied`)
+        self.last_failure = ""
+
+    def feasible(self, a: float, b: np.ndarray) -> bool:
+        """Whether the QP is feasible: ``a + max_{lo <= u <= hi} b u >= 0`` (each input at its bound along b)."""
+        b = np.asarray(b, dtype=float).reshape(self.m)
+        with np.errstate(invalid="ignore"):  # 0 * inf: an input without authority on h
+            reach = np.where(b > 0, b * self.hi, np.where(b < 0, b * self.lo, 0.0))
+        return bool(a + float(np.sum(reach)) >= 0)
 
     def solve(self, a: float, b: np.ndarray, u_nom: np.ndarray) -> tuple[np.ndarray, bool]:
         """The QP's minimizer and whether the QP is feasible."""
@@ -203,10 +213,7 @@ class BoundedQP:
         m, lo, hi = self.m, self.lo, self.hi
         b = np.asarray(b, dtype=float).reshape(m)
         u_nom = np.asarray(u_nom, dtype=float).reshape(m)
-        with np.errstate(invalid="ignore"):  # 0 * inf: an input without authority on h
-            reach = np.where(b > 0, b * hi, np.where(b < 0, b * lo, 0.0))
-        best = a + float(np.sum(reach))
-        feasible = bool(best >= 0)
+        feasible = self.feasible(a, b)
         if feasible and a + float(b @ u_nom) >= 0 and np.all(u_nom >= lo) and np.all(u_nom <= hi):
             return u_nom.copy(), True  # the unconstrained minimizer is feasible: it is the QP's solution
         fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
@@ -235,13 +242,29 @@ class BoundedQP:
             st.verbose = False
             if tol is not None:
                 st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = tol
-            sol = clarabel.DefaultSolver(P, -2.0 * self.R @ u_nom, sp.csc_matrix(A), bb, cones, st).solve()
-            self.solves += 1
+            try:
+                sol = clarabel.DefaultSolver(P, -2.0 * self.R @ u_nom, sp.csc_matrix(A), bb, cones, st).solve()
+            except Exception as exc:  # noqa: BLE001 - bad data (inf, nan) is a failed solve, reported as such
+                status = f"{type(exc).__name__}: {exc}"
+                continue
+            finally:
+                self.solves += 1
             status = str(sol.status)
             if status in ("Solved", "AlmostSolved"):
                 return np.asarray(sol.x, dtype=float), feasible
         raise SafepiError(f"the CBF-QP filter's QP could not be solved at a = {a:g}, b = {b.tolist()} "
                           f"(Clarabel: {status})")
+
+    def applied(self, a: float, b: np.ndarray, u_nom: np.ndarray) -> tuple[np.ndarray, bool]:
+        """What the closed loop applies: the QP's minimizer, or, where Clarabel fails, the nominal input clipped
+        to the bounds (counted in ``failed``, the status in ``last_failure``: the run reports it).  Never raises:
+        this runs inside CVODES, where an exception would only print a traceback and abort the integration."""
+        try:
+            return self.solve(a, b, u_nom)
+        except SafepiError as exc:
+            self.failed += 1
+            self.last_failure = str(exc)
+            return np.clip(np.asarray(u_nom, dtype=float).reshape(self.m), self.lo, self.hi), self.feasible(a, b)
 
 
 def _qp_callback(qp: BoundedQP) -> Any:
@@ -267,7 +290,7 @@ def _qp_callback(qp: BoundedQP) -> Any:
             return ca.Sparsity.dense(*((qp.m, 1), (1, 1))[i])
 
         def eval(self, arg: list[Any]) -> list[Any]:
-            u, ok = qp.solve(float(arg[0]), np.array(arg[1]).reshape(-1), np.array(arg[2]).reshape(-1))
+            u, ok = qp.applied(float(arg[0]), np.array(arg[1]).reshape(-1), np.array(arg[2]).reshape(-1))
             return [ca.DM(u), ca.DM(float(ok))]
 
     return _QP()

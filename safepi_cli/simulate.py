@@ -429,8 +429,10 @@ def _feedback_runs(model: ResultModel, st: SimSettings, X0: np.ndarray, grid: np
     traj: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
     for name, law in laws.items():
         loop = _build_loop(model, law, x, grid, st.bound)
+        qp = law.filt.qp[0] if law.filt is not None and law.filt.qp is not None else None
         for i, x0 in enumerate(X0):
             t = time.perf_counter()
+            failed0 = qp.failed if qp is not None else 0
             Xt, acc, outcome, msg = _integrate(loop, x0)
             run = Run(name, i, x0.tolist(), outcome, msg)
             norms = np.linalg.norm(Xt, axis=1)
@@ -459,6 +461,11 @@ def _feedback_runs(model: ResultModel, st: SimSettings, X0: np.ndarray, grid: np
                         tk = np.asarray(grid)[: Xt.shape[0]][good][feas.reshape(-1) < 0.5]
                         run.infeasible_t = tk.tolist() if model.bounds is not None else []
                         run.message = "; ".join(filter(None, [run.message, f"filter infeasible at t = {tk[0]:.3g}"]))
+                if qp is not None and qp.failed > failed0:  # the run did not apply the QP's minimizer throughout
+                    run.outcome, run.J = "solver_failed", None
+                    run.message = "; ".join(filter(None, [run.message, (
+                        f"the filter's QP solver failed at {qp.failed - failed0} evaluation(s) (last: "
+                        f"{qp.last_failure}); the nominal input clipped to the bounds was applied there")]))
                 if run.outcome == "ok":
                     traj[(name, i)] = (Xg, U)
             run.seconds = time.perf_counter() - t

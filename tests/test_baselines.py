@@ -387,3 +387,49 @@ def test_bounded_filter_with_coupled_R_runs_and_keeps_the_set() -> None:
         assert r["outcome"] == "ok" and r["qp_infeasible_steps"] == 0 and r["h_min"] >= -1e-7
         assert max(r["input_ratio"]) <= 1 + 1e-7 and r["filter_min_residual"] >= -1e-7
         assert r["intervention"] > 1e-3  # the QP bound the input
+
+
+def test_clarabel_failure_inside_the_closed_loop_is_recorded_not_raised(monkeypatch: pytest.MonkeyPatch,
+                                                                         capfd: pytest.CaptureFixture) -> None:
+    """When Clarabel fails (here: every solve returns MaxIterations) the QP, called by CVODES through a CasADi
+    callback, must not raise (CasADi would print the Python traceback and abort the run, and the evaluation of
+    the law on the grid would raise): the closed loop applies the nominal input clipped to the bounds, and the
+    run is reported as solver_failed with no cost.  At a = -3, b = (1, 1), u_nom = (3, -7), bounds [-5, 1] x
+    [-5, 5]: clip gives (1, -5), and the QP is feasible (max b u = 1 + 5 >= 3)."""
+    import clarabel
+
+    from safepi_cli.baselines import BoundedQP
+
+    class _Stalled:
+        def __init__(self, *args: object) -> None:
+            pass
+
+        def solve(self) -> object:
+            return type("Sol", (), {"status": "MaxIterations", "x": [0.0, 0.0]})()
+
+    monkeypatch.setattr(clarabel, "DefaultSolver", _Stalled)
+    qp = BoundedQP(R_COUPLED, np.array([[-5.0, 1.0], [-5.0, 5.0]]))
+    with pytest.raises(SafepiError, match="MaxIterations"):
+        qp.solve(-3.0, np.array([1.0, 1.0]), np.array([3.0, -7.0]))
+    u, ok = qp.applied(-3.0, np.array([1.0, 1.0]), np.array([3.0, -7.0]))
+    assert ok and np.array_equal(u, [1.0, -5.0]) and qp.failed == 1 and "MaxIterations" in qp.last_failure
+    u, ok = qp.applied(-7.0, np.array([1.0, 1.0]), np.array([3.0, -7.0]))
+    assert not ok and qp.failed == 2  # max b u = 6 < 7: infeasible, decided without the solver
+    names, inputs = ("x1", "x2"), ("u1", "u2")
+    one, zero = const(names, 1.0), Poly.zero(names)
+    f = [Poly(names, [[1, 0]], [1.0]), Poly(names, [[0, 1]], [1.0])]
+    h = Poly(names, [[0, 0], [2, 0], [0, 2]], [1.0, -1.0, -1.0])
+    data = make_result(names, inputs, f, [[one, zero], [zero, one]], quad(names, np.eye(2)), R_COUPLED,
+                       [Poly(names, [[1, 0]], [-1.0]), Poly(names, [[0, 1]], [-1.0])], h, quad(names, np.eye(2)),
+                       domain=[[-1.0, 1.0], [-1.0, 1.0]],
+                       simulate={"horizon": 1.0, "steps": 50, "initial_states": [[0.5, 0.2]],
+                                 "nominal": {"u1": "0.5*x1", "u2": "0.5*x2"}})
+    data["iterates"][0]["Z"] = poly_to_json(Poly.constant(names, 1.0))
+    data["problem"]["input_bounds"] = {"u1": [-1.0, 1.0], "u2": [-1.0, 1.0]}
+    sim = simulate_result(data, optimum=False, unconstrained=False)
+    runs = [r for r in sim["runs"] if r["controller"] == "nominal_cbf"]
+    assert len(runs) == 1 and runs[0]["outcome"] == "solver_failed" and runs[0]["J"] is None
+    assert "QP solver failed" in runs[0]["message"] and "MaxIterations" in runs[0]["message"]
+    assert [r["outcome"] for r in sim["runs"] if r["controller"] == "safe"] == ["ok"]  # no QP in the safe law
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "Error in Function" not in err

@@ -276,16 +276,18 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
     def _set_progress(self, prev: Iterate, h: Poly, V: Poly, ev: _Step) -> str | None:
         """Acceptance rule 2 (docs/iteration.md): with input bounds, a candidate whose int V is larger is still
         progress when it certifies a cost bound (delta = 0) on a safe set that contains the previous one and is
-        larger.  Returns the note that says so (with how much looser the bound got on the previous set), or None."""
+        larger.  Returns the note that says so (with how much looser the bound got on the previous set), or None.
+
+        The note states only what was sampled: C3, when the candidate carries it, may still be dropped by the
+        exact verifier (pipeline.py), and then a note claiming it would over-state.
+        """
         if not _bounded(self.P) or ev.values["delta"] > 0 or prev.delta > 0:
             return None
         g = growth(prev.h, h, prev.V, V, self.P)
         if not g.grew:
             return None
-        c3 = next((r for r in ev.records if r.kind == "C3"), None)
-        bound = ("V <= V_prev where both are proven (C3)" if c3 is not None else
-                 f"C3 not provable: V exceeds V_prev by up to {g.looser:.3g} on the previous set (sampled); the "
-                 "previous iterate keeps its tighter bound there")
+        bound = (f"V exceeds V_prev by up to {g.looser:.3g} on the previous set (sampled): the previous iterate keeps "
+                 "its tighter bound there" if g.looser > 1e-9 else "V <= V_prev at every sample of the previous set")
         return (f"the certified safe set grew from {g.size_prev:.4g} to {g.size_new:.4g} (it contains the previous "
                 f"one at every sample) while int V rose from {prev.int_V:.6g} to {self.int_box(V):.6g}: kept as "
                 f"progress of the set; {bound}")

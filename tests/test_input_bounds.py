@@ -391,3 +391,36 @@ def test_c3_on_both_safe_sets_is_rebuilt_from_the_previous_iterate(scalar: tuple
     rep = _verify_json(path.parent, d)
     c3 = next(c for c in rep["checks"] if c["id"] == "C3")
     assert c3["claim"] == "V <= V_prev on {h >= 0}"
+
+
+def test_set_progress_note_states_only_what_was_sampled(tmp_path: Path) -> None:
+    """Acceptance rule 2 on x' = x + u, |u| <= 1 from S0 = {1 - 4x^2 >= 0} = [-1/2, 1/2], V0 = 5/2 x^2 (int 5/3):
+
+    - S = {1 - x^2/0.49 >= 0} = [-0.7, 0.7] contains S0 and is 1.4 times as long; V = V0 + 3 x^4 rises (int V =
+      5/3 + 6/5) and exceeds V0 by 3 x^4 <= 3/16 = 0.1875 on S0 (the maximum, at the ends).  The note says so
+      whether or not the candidate carries C3 (the exact verifier may still drop C3: a note must not claim it);
+    - V = V0 - x^2/2 is below V0 everywhere: the note says V <= V_prev at every sample;
+    - S = [-0.4, 1.0] (centre 0.3, radius 0.7) does not contain [-0.5, -0.4]: no set progress."""
+    from safepi_cli.formulation import _Step
+    from safepi_cli.synthesis import Iterate, Synthesis
+
+    path = tmp_path / "scalar.yaml"
+    path.write_text(yaml.safe_dump(SCALAR))
+    syn = Synthesis(load_problem(path))
+
+    def P(coefs: dict[int, float]) -> object:
+        return poly_from_json({"monomials": [[k] for k in coefs], "coefficients": list(coefs.values())}, ("x",), "p")
+
+    V0, h0 = P({2: 2.5}), P({0: 1.0, 2: -4.0})
+    prev = Iterate(0, [P({1: -2.0})], h0, None, V0, 0.0, 5 / 3, None, 1.0)
+    wide = P({0: 1.0, 2: -1 / 0.49})
+    c3 = type("C3Record", (), {"kind": "C3"})()  # only its kind is read
+    notes = [syn._set_progress(prev, wide, P({2: 2.5, 4: 3.0}), _Step(True, "ok", recs, {"delta": 0.0}))
+             for recs in ([c3], [])]
+    assert notes[0] is not None and notes[0] == notes[1] and "C3" not in notes[0]
+    assert "grew from 1 to 1.4" in notes[0] and "rose from 1.66667 to 2.86667" in notes[0]
+    assert "V exceeds V_prev by up to 0.18" in notes[0]  # 3 x^4 at the largest sample |x| < 1/2
+    lower = syn._set_progress(prev, wide, P({2: 2.0}), _Step(True, "ok", [], {"delta": 0.0}))
+    assert lower is not None and lower.endswith("V <= V_prev at every sample of the previous set")
+    shifted = P({0: 1.0 - 0.09 / 0.49, 1: 0.6 / 0.49, 2: -1 / 0.49})
+    assert syn._set_progress(prev, shifted, P({2: 2.5, 4: 3.0}), _Step(True, "ok", [], {"delta": 0.0})) is None

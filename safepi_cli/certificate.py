@@ -32,7 +32,7 @@ class Context:
     V: Poly | None = None
     V_prev: Poly | None = None
     h: Poly | None = None
-    h_prev: Poly | None = None  # the previous iterate's barrier (C3 localized to both safe sets)
+    h_prev: Poly | None = None  # the previous iterate's barrier (C3 localized to where both safe sets overlap)
     Z: Poly | None = None
     delta: Any = 0
     eps_V: Any = 0

@@ -373,7 +373,7 @@ def proven_claim(rec: CertRecord, pd: ProblemData) -> str:
 def c3_region(mults: Any) -> str:
     """Where C3 proves V <= V_prev, from the multipliers it carries (the polynomials are the iterates')."""
     if "sigma_N" in mults:
-        return " on {h >= 0, h_prev >= 0} (the new and the previous safe set)" if "sigma_M" in mults else \
+        return " on {h >= 0, h_prev >= 0} (where the new and the previous safe set overlap)" if "sigma_M" in mults else \
             " on {h_prev >= 0} (the previous safe set)"
     return " on {h >= 0}" if "sigma_M" in mults else ""
 
@@ -481,6 +481,9 @@ def statements(pd: ProblemData, it: dict[str, Any], checks: list[CertCheck],
         c3 = next((c for c in it.get("certificates", []) if c.get("id") == "C3"), {})
         out.append(f"{who}: V <= V_prev{c3_region(c3.get('multipliers') or {})} (improvement over the previous "
                    "iterate)")
+    elif it.get("V") is not None and isinstance(idx, int) and idx > 0:
+        out.append(f"{who}: no improvement over the previous iterate is proven (no valid C3): V may exceed V_prev, "
+                   "also on the previous safe set (the previous iterate's own claims are unchanged)")
     if it.get("policy") is not None:
         c7 = {c.name: c.ok for c in checks if c.id == "C7"}
         for j, lo, hi in pd.bounded_inputs():

@@ -424,3 +424,21 @@ def test_set_progress_note_states_only_what_was_sampled(tmp_path: Path) -> None:
     assert lower is not None and lower.endswith("V <= V_prev at every sample of the previous set")
     shifted = P({0: 1.0 - 0.09 / 0.49, 1: 0.6 / 0.49, 2: -1 / 0.49})
     assert syn._set_progress(prev, shifted, P({2: 2.5, 4: 3.0}), _Step(True, "ok", [], {"delta": 0.0})) is None
+
+
+def test_statements_say_where_c3_holds_and_when_the_bound_may_be_looser(scalar: tuple[Path, dict]) -> None:
+    """The scalar run keeps iterate 1 by set progress with V above V0 on S0 (no C3: the closed-form argument of
+    docs/iteration.md says no degree-4 V can stay below V0 there), and iterate 2 with C3 on both sets: the
+    verifier says, for iterate 1, that no improvement is proven and V may exceed V_prev on the previous set, and
+    for iterate 2 that V <= V_prev where the two sets overlap (their intersection, not their union)."""
+    path, data = scalar
+    rep = verify_result(data, result_path=path)
+    assert rep.ok
+    looser = [s for s in rep.statements if "no improvement over the previous iterate is proven" in s]
+    c3 = [s for s in rep.statements if "V <= V_prev" in s]
+    with_c3 = {it["index"] for it in data["iterates"] if any(c["id"] == "C3" for c in it["certificates"])}
+    assert {int(s.split()[1].rstrip(":")) for s in looser} == set(range(1, len(data["iterates"]))) - with_c3
+    assert 1 not in with_c3 and any("grew from" in n for n in data["iterates"][1]["notes"])
+    assert all("V may exceed V_prev, also on the previous safe set" in s for s in looser)
+    assert c3 and all("(where the new and the previous safe set overlap)" in s for s in c3)
+    assert not any(s.startswith("iterate 0:") and ("V_prev" in s) for s in rep.statements)

@@ -364,7 +364,7 @@ def test_auto_initial_policy_respects_the_bounds(tmp_path: Path) -> None:
 
 
 def test_c3_on_both_safe_sets_is_rebuilt_from_the_previous_iterate(scalar: tuple[Path, dict], tmp_path: Path) -> None:
-    """C3 = V_prev - V - sigma_M h - sigma_N h_prev: proven exactly, claimed on both safe sets; the verifier takes
+    """C3 = V_prev - V - sigma_M h - sigma_N h_prev: proven exactly, claimed where both safe sets overlap; the verifier takes
     h_prev from the iterate before (100 h_prev has the same set but another polynomial: with the stored sigma_N
     = 1.18 x^2 the x^2 coefficient of C3 turns negative, so C3 fails); the claim printed follows the multipliers
     the file carries (without sigma_N: on {h >= 0}, here also provable), never the file's text."""
@@ -442,3 +442,45 @@ def test_statements_say_where_c3_holds_and_when_the_bound_may_be_looser(scalar: 
     assert all("V may exceed V_prev, also on the previous safe set" in s for s in looser)
     assert c3 and all("(where the new and the previous safe set overlap)" in s for s in c3)
     assert not any(s.startswith("iterate 0:") and ("V_prev" in s) for s in rep.statements)
+
+
+def test_c3_tampering_red_team(scalar: tuple[Path, dict]) -> None:
+    """Edits of C3 an attacker would try on the scalar run (iterate 2 carries C3 with sigma_M and sigma_N):
+
+    - C3 copied onto iterate 0 (no previous iterate): fails, "needs a previous iterate's V";
+    - sigma_N with a previous iterate that has no h: fails (h_prev is never read from C3 itself);
+    - iterates 1 and 2 swapped (renumbered): C3 is rebuilt from iterate 0, is not PSD, and nothing about
+      V_prev is stated;
+    - sigma_M removed, sigma_N kept: still proven, and claimed on {h_prev >= 0} only (what that identity proves)."""
+    from safepi_cli.result import problem_data
+    from safepi_cli.verify import verify_iterate
+
+    path, data = scalar
+    its = data["iterates"]
+    k = next(i for i, it in enumerate(its) if any(c["id"] == "C3" for c in it["certificates"]))
+    c3 = next(c for c in its[k]["certificates"] if c["id"] == "C3")
+    assert set(c3["multipliers"]) == {"sigma_M", "sigma_N"}
+    pd = problem_data(data["problem"])
+
+    def c3_check(it: dict, prev: dict | None) -> tuple[bool, str]:
+        c = next(c for c in verify_iterate(pd, it, prev) if c.id == "C3")
+        return c.ok, c.detail
+
+    it0 = copy.deepcopy(its[0])
+    it0["certificates"].append(copy.deepcopy(c3))
+    assert c3_check(it0, None) == (False, "C3 needs a previous iterate's V")
+    no_h = {key: v for key, v in its[k - 1].items() if key != "h"}
+    ok, why = c3_check(its[k], no_h)
+    assert not ok and "needs the previous iterate's h" in why
+    d = copy.deepcopy(data)
+    d["iterates"][1], d["iterates"][2] = d["iterates"][2], d["iterates"][1]
+    d["iterates"][1]["index"], d["iterates"][2]["index"] = 1, 2
+    rep = verify_result(dict(d, final=final_of(d["iterates"])), result_path=path)
+    assert not rep.ok and any(c.id == "C3" and c.iterate == 1 and not c.ok for c in rep.checks)
+    assert not any("V <= V_prev" in s for s in rep.statements)
+    d = copy.deepcopy(data)
+    del next(c for c in d["iterates"][k]["certificates"] if c["id"] == "C3")["multipliers"]["sigma_M"]
+    rep = verify_result(d, result_path=path)
+    assert rep.ok
+    assert any(s.startswith(f"iterate {its[k]['index']}: V <= V_prev on {{h_prev >= 0}} (the previous safe set)")
+               for s in rep.statements)

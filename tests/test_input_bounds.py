@@ -364,7 +364,7 @@ def test_auto_initial_policy_respects_the_bounds(tmp_path: Path) -> None:
 
 
 def test_c3_on_both_safe_sets_is_rebuilt_from_the_previous_iterate(scalar: tuple[Path, dict], tmp_path: Path) -> None:
-    """C3 = V_prev - V - sigma_M h - sigma_N h_prev: proven exactly, claimed on both safe sets; the verifier takes
+    """C3 = V_prev - V - sigma_M h - sigma_N h_prev: proven exactly, claimed where both safe sets overlap; the verifier takes
     h_prev from the iterate before (100 h_prev has the same set but another polynomial: with the stored sigma_N
     = 1.18 x^2 the x^2 coefficient of C3 turns negative, so C3 fails); the claim printed follows the multipliers
     the file carries (without sigma_N: on {h >= 0}, here also provable), never the file's text."""
@@ -391,3 +391,96 @@ def test_c3_on_both_safe_sets_is_rebuilt_from_the_previous_iterate(scalar: tuple
     rep = _verify_json(path.parent, d)
     c3 = next(c for c in rep["checks"] if c["id"] == "C3")
     assert c3["claim"] == "V <= V_prev on {h >= 0}"
+
+
+def test_set_progress_note_states_only_what_was_sampled(tmp_path: Path) -> None:
+    """Acceptance rule 2 on x' = x + u, |u| <= 1 from S0 = {1 - 4x^2 >= 0} = [-1/2, 1/2], V0 = 5/2 x^2 (int 5/3):
+
+    - S = {1 - x^2/0.49 >= 0} = [-0.7, 0.7] contains S0 and is 1.4 times as long; V = V0 + 3 x^4 rises (int V =
+      5/3 + 6/5) and exceeds V0 by 3 x^4 <= 3/16 = 0.1875 on S0 (the maximum, at the ends).  The note says so
+      whether or not the candidate carries C3 (the exact verifier may still drop C3: a note must not claim it);
+    - V = V0 - x^2/2 is below V0 everywhere: the note says V <= V_prev at every sample;
+    - S = [-0.4, 1.0] (centre 0.3, radius 0.7) does not contain [-0.5, -0.4]: no set progress."""
+    from safepi_cli.formulation import _Step
+    from safepi_cli.synthesis import Iterate, Synthesis
+
+    path = tmp_path / "scalar.yaml"
+    path.write_text(yaml.safe_dump(SCALAR))
+    syn = Synthesis(load_problem(path))
+
+    def P(coefs: dict[int, float]) -> object:
+        return poly_from_json({"monomials": [[k] for k in coefs], "coefficients": list(coefs.values())}, ("x",), "p")
+
+    V0, h0 = P({2: 2.5}), P({0: 1.0, 2: -4.0})
+    prev = Iterate(0, [P({1: -2.0})], h0, None, V0, 0.0, 5 / 3, None, 1.0)
+    wide = P({0: 1.0, 2: -1 / 0.49})
+    c3 = type("C3Record", (), {"kind": "C3"})()  # only its kind is read
+    notes = [syn._set_progress(prev, wide, P({2: 2.5, 4: 3.0}), _Step(True, "ok", recs, {"delta": 0.0}))
+             for recs in ([c3], [])]
+    assert notes[0] is not None and notes[0] == notes[1] and "C3" not in notes[0]
+    assert "grew from 1 to 1.4" in notes[0] and "rose from 1.66667 to 2.86667" in notes[0]
+    assert "V exceeds V_prev by up to 0.18" in notes[0]  # 3 x^4 at the largest sample |x| < 1/2
+    lower = syn._set_progress(prev, wide, P({2: 2.0}), _Step(True, "ok", [], {"delta": 0.0}))
+    assert lower is not None and lower.endswith("V <= V_prev at every sample of the previous set")
+    shifted = P({0: 1.0 - 0.09 / 0.49, 1: 0.6 / 0.49, 2: -1 / 0.49})
+    assert syn._set_progress(prev, shifted, P({2: 2.5, 4: 3.0}), _Step(True, "ok", [], {"delta": 0.0})) is None
+
+
+def test_statements_say_where_c3_holds_and_when_the_bound_may_be_looser(scalar: tuple[Path, dict]) -> None:
+    """The scalar run keeps iterate 1 by set progress with V above V0 on S0 (no C3: the closed-form argument of
+    docs/iteration.md says no degree-4 V can stay below V0 there), and iterate 2 with C3 on both sets: the
+    verifier says, for iterate 1, that no improvement is proven and V may exceed V_prev on the previous set, and
+    for iterate 2 that V <= V_prev where the two sets overlap (their intersection, not their union)."""
+    path, data = scalar
+    rep = verify_result(data, result_path=path)
+    assert rep.ok
+    looser = [s for s in rep.statements if "no improvement over the previous iterate is proven" in s]
+    c3 = [s for s in rep.statements if "V <= V_prev" in s]
+    with_c3 = {it["index"] for it in data["iterates"] if any(c["id"] == "C3" for c in it["certificates"])}
+    assert {int(s.split()[1].rstrip(":")) for s in looser} == set(range(1, len(data["iterates"]))) - with_c3
+    assert 1 not in with_c3 and any("grew from" in n for n in data["iterates"][1]["notes"])
+    assert all("V may exceed V_prev, also on the previous safe set" in s for s in looser)
+    assert c3 and all("(where the new and the previous safe set overlap)" in s for s in c3)
+    assert not any(s.startswith("iterate 0:") and ("V_prev" in s) for s in rep.statements)
+
+
+def test_c3_tampering_red_team(scalar: tuple[Path, dict]) -> None:
+    """Edits of C3 an attacker would try on the scalar run (iterate 2 carries C3 with sigma_M and sigma_N):
+
+    - C3 copied onto iterate 0 (no previous iterate): fails, "needs a previous iterate's V";
+    - sigma_N with a previous iterate that has no h: fails (h_prev is never read from C3 itself);
+    - iterates 1 and 2 swapped (renumbered): C3 is rebuilt from iterate 0, is not PSD, and nothing about
+      V_prev is stated;
+    - sigma_M removed, sigma_N kept: still proven, and claimed on {h_prev >= 0} only (what that identity proves)."""
+    from safepi_cli.result import problem_data
+    from safepi_cli.verify import verify_iterate
+
+    path, data = scalar
+    its = data["iterates"]
+    k = next(i for i, it in enumerate(its) if any(c["id"] == "C3" for c in it["certificates"]))
+    c3 = next(c for c in its[k]["certificates"] if c["id"] == "C3")
+    assert set(c3["multipliers"]) == {"sigma_M", "sigma_N"}
+    pd = problem_data(data["problem"])
+
+    def c3_check(it: dict, prev: dict | None) -> tuple[bool, str]:
+        c = next(c for c in verify_iterate(pd, it, prev) if c.id == "C3")
+        return c.ok, c.detail
+
+    it0 = copy.deepcopy(its[0])
+    it0["certificates"].append(copy.deepcopy(c3))
+    assert c3_check(it0, None) == (False, "C3 needs a previous iterate's V")
+    no_h = {key: v for key, v in its[k - 1].items() if key != "h"}
+    ok, why = c3_check(its[k], no_h)
+    assert not ok and "needs the previous iterate's h" in why
+    d = copy.deepcopy(data)
+    d["iterates"][1], d["iterates"][2] = d["iterates"][2], d["iterates"][1]
+    d["iterates"][1]["index"], d["iterates"][2]["index"] = 1, 2
+    rep = verify_result(dict(d, final=final_of(d["iterates"])), result_path=path)
+    assert not rep.ok and any(c.id == "C3" and c.iterate == 1 and not c.ok for c in rep.checks)
+    assert not any("V <= V_prev" in s for s in rep.statements)
+    d = copy.deepcopy(data)
+    del next(c for c in d["iterates"][k]["certificates"] if c["id"] == "C3")["multipliers"]["sigma_M"]
+    rep = verify_result(d, result_path=path)
+    assert rep.ok
+    assert any(s.startswith(f"iterate {its[k]['index']}: V <= V_prev on {{h_prev >= 0}} (the previous safe set)")
+               for s in rep.statements)

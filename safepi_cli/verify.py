@@ -318,7 +318,7 @@ def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | N
                 out.append(CertCheck(idx, "C2", rec.name, rec.claim, "failed", 0.0, "delta differs from the iterate's"))
                 continue
         try:
-            missing = _missing(rec.kind, local)
+            missing = _missing(rec, local)
             if missing:
                 raise InputError(f"{where}: {rec.kind} needs {missing}")
             p = kind.polynomial(local, rec, exact=True)
@@ -419,10 +419,13 @@ def _claim_shape(rec: CertRecord, local: Context, pd: ProblemData, ctx: Context)
     return ""
 
 
-def _missing(kind: str, ctx: Context) -> str:
+def _missing(rec: CertRecord, ctx: Context) -> str:
+    """The first polynomial the certificate's identity needs that the iterate lacks ('' when none)."""
     need = {"C1": ["V"], "C2": ["V", "F", "q", "uRu"], "C3": ["V", "V_prev"], "C4": ["h", "F"], "C5": ["h"], "C6": ["h"],
-            "C7": ["h", "policy"]}
-    for attr in need.get(kind, []):
+            "C7": ["h", "policy"]}.get(rec.kind, [])
+    # a multiplier localizes the identity to {h >= 0} (C2's sigma_P, C3's sigma_M) or {h_prev >= 0} (sigma_N)
+    need += [{"sigma_N": "h_prev"}.get(m, "h") for m in rec.multipliers if m in ("sigma_P", "sigma_M", "sigma_N")]
+    for attr in need:
         if getattr(ctx, attr) is None:
             return attr
     return ""

@@ -175,6 +175,24 @@ def test_status_certified_needs_a_cost_bound(genuine: tuple[Path, dict], tmp_pat
     assert any("final delta is 1.15" in f for f in _file_failures(rep))
 
 
+@pytest.mark.parametrize("kept, needle", [(("C1", "C2"), "C2 needs h"), (("C1", "C3"), "C3 needs h")])
+def test_localized_certificate_without_h_is_a_malformed_file(genuine: tuple[Path, dict], tmp_path: Path,
+                                                              kept: tuple[str, ...], needle: str) -> None:
+    """C2's sigma_P and C3's sigma_M localize to {h >= 0}: an iterate without h cannot be checked (exit 2, the field
+    named), never a raw TypeError."""
+    _, real = genuine
+    d = copy.deepcopy(real)
+    k = next(k for k, it in enumerate(d["iterates"])
+             if any(c["id"] == kept[-1] and c.get("multipliers") for c in it["certificates"]))
+    d["iterates"] = d["iterates"][:k + 1]
+    d["final"] = final_of(d["iterates"])
+    it = d["iterates"][k]
+    it.pop("h")
+    it["certificates"] = [c for c in it["certificates"] if c["id"] in kept]
+    code, out = _cli("verify", str(_forge(tmp_path, d)), "--problem", str(real["problem"]["file"]))
+    assert code == 2 and needle in out and "TypeError" not in out and "Traceback" not in out
+
+
 def test_edited_objective_is_caught(genuine: tuple[Path, dict], tmp_path: Path) -> None:
     _, real = genuine
     d = copy.deepcopy(real)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .poly import Poly
+from .poly import Poly, monomial_matrix
 from .spec import Problem
 
 
@@ -118,10 +118,32 @@ def safe_set_measure(h: Poly, problem: Problem) -> SafeSetMeasure:
         ell = _ellipsoid(h, n)
         if ell is not None and (ell[0] == 0.0 or (np.all(ell[1] - ell[2] >= lo) and np.all(ell[1] + ell[2] <= hi))):
             return SafeSetMeasure(ell[0], 0.0, "exact")
-    pts = _sobol(n, int(problem.options.seed))  # every replicate at once: one evaluation of h
-    inside = h.evaluate(lo + (hi - lo) * pts.reshape(-1, n)) >= 0
+    inside = _qmc_values(h, n, int(problem.options.seed), lo, hi) >= 0  # every replicate at once
     f = inside.reshape(QMC_REPLICATES, QMC_POINTS).mean(axis=1)
     return SafeSetMeasure(vol * float(f.mean()), vol * float(f.std(ddof=1)) / math.sqrt(len(f)), "qmc")
+
+
+GRID_BYTES = 2 ** 27  # the monomial matrices of the QMC points kept at once (one per region and support)
+_GRIDS: dict[tuple[int, int, bytes, bytes, bytes], np.ndarray] = {}
+
+
+def _qmc_values(h: Poly, n: int, seed: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``h`` at the scaled Sobol points of every replicate: ``h.evaluate`` of those points, bit for bit.
+
+    The points depend only on the region and the seed, and a loop's candidates share one support: the monomial
+    matrix of the points is built once per support (bounded by :data:`GRID_BYTES`), each h is then a product.
+    """
+    if h.is_exact:
+        return h.evaluate(lo + (hi - lo) * _sobol(n, seed).reshape(-1, n))
+    key = (n, seed, lo.tobytes(), hi.tobytes(), h.exps.tobytes())
+    M = _GRIDS.get(key)
+    if M is None:
+        M = monomial_matrix(lo + (hi - lo) * _sobol(n, seed).reshape(-1, n), h.exps)  # what h.evaluate builds
+        if M.nbytes <= GRID_BYTES:
+            if sum(m.nbytes for m in _GRIDS.values()) + M.nbytes > GRID_BYTES:
+                _GRIDS.clear()
+            _GRIDS[key] = M
+    return M @ h.coefs
 
 
 @functools.lru_cache(maxsize=16)

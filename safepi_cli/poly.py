@@ -44,19 +44,21 @@ def monomials_of_degree(nvars: int, mindeg: int, maxdeg: int) -> np.ndarray:
 def unique_monomials(exps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unique exponent rows in graded order and, for every input row, its index among them.
 
-    Rows are encoded as one integer (total degree, then each exponent in mixed radix), whose
-    order is the graded lexicographic order; a 1-D ``np.unique`` on those keys is far cheaper
-    than ``np.unique(axis=0)``.  Falls back to the latter when the keys would overflow.
+    Rows are encoded as one integer (total degree, then each exponent, in the radix max exponent + 1),
+    whose order is the graded lexicographic order; a 1-D ``np.unique`` on those keys is far cheaper
+    than ``np.unique(axis=0)``.  Falls back to the latter when the keys would overflow.  Rows already
+    sorted and unique (the common case: canonical input) are returned as they are, with ``arange``.
     """
     exps = np.asarray(exps, dtype=np.int64)
     if exps.shape[0] == 0:
         return exps, np.zeros(0, dtype=np.int64)
-    deg = exps.sum(axis=1)
-    radix = exps.max(axis=0) + 1
-    if float(deg.max() + 1) * float(np.prod(radix.astype(float))) < 2.0**62:
-        key = deg
-        for j in range(exps.shape[1]):
-            key = key * radix[j] + exps[:, j]
+    n = exps.shape[1]
+    R = int(exps.max()) + 1 if n else 1  # one radix for every exponent: the same order as a per-column radix
+    if R > 0 and (n * (R - 1) + 1) * R**n < 2**62:
+        w = R ** np.arange(n, -1, -1, dtype=np.int64)
+        key = exps.sum(axis=1) * w[0] + exps @ w[1:]
+        if key.size == 1 or bool((key[1:] > key[:-1]).all()):  # already sorted and unique (canonical input)
+            return exps.copy(), np.arange(key.size, dtype=np.int64)
         # np.unique(key, return_index=True, return_inverse=True) without its overhead (small arrays, many calls)
         order = np.argsort(key, kind="stable")
         sk = key[order]

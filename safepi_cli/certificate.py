@@ -64,9 +64,14 @@ def exact_matrix(Q: np.ndarray) -> np.ndarray:
     """The symmetric part of a float matrix, in exact rationals (every float is a binary rational)."""
     from fractions import Fraction
 
+    Q = np.asarray(Q, dtype=float)
     F = np.empty(Q.shape, dtype=object)
-    for idx, v in np.ndenumerate(Q):
-        F[idx] = Fraction(float(v))
+    if Q.ndim == 2 and Q.shape[0] == Q.shape[1] and np.array_equal(Q, Q.T):  # (F + F') / 2 = F, exactly
+        iu = np.triu_indices(Q.shape[0])
+        F[iu] = [Fraction(v) for v in Q[iu].tolist()]
+        F.T[iu] = F[iu]  # the same (immutable) rationals below the diagonal
+        return F
+    F.flat[:] = [Fraction(v) for v in Q.ravel().tolist()]
     return (F + F.T) / 2
 
 

@@ -3,8 +3,9 @@
     .venv/bin/python benchmarks/overhead.py [--profile quick|full] [--only example1 ...] [--no-cache]
                                             [--base PATH] [--dir problems]
 
-For each problem, in one run (each variant in its own subprocess, one after the other): imports and a warm-up
-solve of a tiny problem first (excluded), then ``pipeline.solve`` on the problem (the profile's option caps
+For each problem, in one run (each variant in its own subprocess, one after the other): imports (the batch
+workers' preload, :mod:`safepi_cli.preload`, when the checkout has it) and a warm-up solve of a tiny problem first
+(excluded), then ``pipeline.solve`` on the problem (the profile's option caps
 applied, as ``safepi batch`` does). Columns:
 
 ``wall``        the in-process solve (synthesis, exact verification of every iterate, result writes);
@@ -31,6 +32,7 @@ the commit before the change, imported instead of this one).
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import subprocess
 import sys
@@ -103,6 +105,10 @@ def child(root: str, path: str, profile: str, no_cache: bool, repeat: int, keep:
             acc["programs_s"] += time.perf_counter() - t
 
     sos.SOSProgram.solve = timed_solve
+    try:  # the solver stack the batch workers' forkserver preloads (flint: the tiny warm-up proves no block by it)
+        importlib.import_module("safepi_cli.preload")
+    except ImportError:  # a checkout without it
+        pass
     with tempfile.TemporaryDirectory() as out:
         pipeline.solve(api.load_problem(TINY), out, force=True)  # warm: imports, Clarabel's first solve
         raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))

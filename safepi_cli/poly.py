@@ -8,6 +8,7 @@ vector.  Coefficients are ``float64`` for numerical work or Python
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from fractions import Fraction
 from itertools import combinations_with_replacement
@@ -82,15 +83,36 @@ def combine_terms(exps: np.ndarray, coefs: np.ndarray, nvars: int) -> tuple[np.n
         return exps, np.asarray(coefs).reshape(0)
     uniq, inv = unique_monomials(exps)
     if coefs.dtype == object:
-        acc = [Fraction(0)] * uniq.shape[0]
-        for k, c in zip(inv.tolist(), coefs.tolist(), strict=True):
-            acc[k] += c
         out = np.empty(uniq.shape[0], dtype=object)
+        acc = _fraction_sums(inv.tolist(), coefs.tolist(), uniq.shape[0])
         out[:] = acc
     else:
         out = np.bincount(inv, weights=coefs, minlength=uniq.shape[0]).astype(np.float64)
     keep = np.array([c != 0 for c in out], dtype=bool) if out.dtype == object else out != 0
     return uniq[keep], out[keep]
+
+
+def _fraction_sums(inv: list[int], vals: list[Any], size: int) -> list[Any]:
+    """``acc[k] = Fraction(0) + sum of vals[i] with inv[i] == k``, exactly (the same normalized rationals).
+
+    Rationals are summed as integers over the least common denominator (one gcd per sum instead of one per
+    addition); values of other types take the term-by-term sum.
+    """
+    if not all(type(c) is Fraction for c in vals):
+        acc: list[Any] = [Fraction(0)] * size
+        for k, c in zip(inv, vals, strict=True):
+            acc[k] += c
+        return acc
+    if len(vals) == size:  # no two rows merge: each sum has one term (already normalized)
+        acc = [Fraction(0)] * size
+        for k, c in zip(inv, vals, strict=True):
+            acc[k] = c
+        return acc
+    den = math.lcm(*{c.denominator for c in vals})
+    nums = [0] * size
+    for k, c in zip(inv, vals, strict=True):
+        nums[k] += c.numerator * (den // c.denominator)
+    return [Fraction(v, den) for v in nums]
 
 
 def _as_fraction(c: Any) -> Fraction:
@@ -269,10 +291,31 @@ class Poly:
         exps = (self.exps[:, None, :] + o.exps[None, :, :]).reshape(-1, self.nvars)
         a, b = self.coefs, o.coefs
         if a.dtype == object or b.dtype == object:
-            a = np.array([_as_fraction(c) for c in a.tolist()], dtype=object)
-            b = np.array([_as_fraction(c) for c in b.tolist()], dtype=object)
+            return self._exact_product(o, exps)
         coefs = np.outer(a, b).reshape(-1)
         return Poly(self.names, exps, coefs)
+
+    def _exact_product(self, o: Poly, exps: np.ndarray) -> Poly:
+        """The exact product (``exps``: the exponents of every pair of terms), in integer arithmetic.
+
+        With ``a_i = p_i / La`` and ``b_j = r_j / Lb`` over the least common denominators, the coefficient of a
+        monomial is ``(sum of p_i r_j over its pairs) / (La Lb)``: integer products and sums, one normalization
+        per monomial — the same rationals as summing the Fraction products.
+        """
+        fa = [_as_fraction(c) for c in self.coefs.tolist()]
+        fb = [_as_fraction(c) for c in o.coefs.tolist()]
+        la, lb = math.lcm(*{f.denominator for f in fa}), math.lcm(*{f.denominator for f in fb})
+        ia = np.array([f.numerator * (la // f.denominator) for f in fa], dtype=object)
+        ib = np.array([f.numerator * (lb // f.denominator) for f in fb], dtype=object)
+        uniq, inv = unique_monomials(exps)
+        nums = [0] * uniq.shape[0]
+        for k, v in zip(inv.tolist(), np.outer(ia, ib).reshape(-1).tolist(), strict=True):
+            nums[k] += v
+        den = la * lb
+        keep = np.array([v != 0 for v in nums], dtype=bool)
+        coefs = np.empty(int(keep.sum()), dtype=object)
+        coefs[:] = [Fraction(v, den) for v in nums if v != 0]
+        return Poly(self.names, uniq[keep], coefs, canonical=True)
 
     __rmul__ = __mul__
 

@@ -495,26 +495,46 @@ def moment_vector(exps: np.ndarray, box: Sequence[Sequence[Number]], exact: bool
 
 def lie_derivative(p: Poly, field: Sequence[Poly]) -> Poly:
     """``dp/dx . field``."""
-    acc = Poly.zero(p.names, p.is_exact)
+    terms = []
     for j, fj in enumerate(field):
         dj = p.diff(j)
         if dj.nterms and fj.nterms:
-            acc = acc + dj * fj
-    return acc
+            terms.append(dj * fj)
+    return poly_sum(p.names, terms, p.is_exact)
+
+
+def poly_sum(names: Sequence[str], terms: Sequence[Poly], exact: bool = False) -> Poly:
+    """``sum(terms)`` (the zero polynomial, exact when ``exact``, for none) in one merge of terms.
+
+    The same coefficients, bit for bit, as adding the terms one after another: each monomial's floats are
+    summed in the same order (``np.bincount`` adds its weights in order), rationals are exact either way.
+    """
+    terms = [t for t in terms if t.nterms]
+    if not terms:
+        return Poly.zero(names, exact)
+    if len(terms) == 1 and terms[0].is_exact >= exact:
+        return terms[0]
+    exps = np.vstack([t.exps for t in terms])
+    if exact or any(t.is_exact for t in terms):
+        coefs = np.empty(exps.shape[0], dtype=object)
+        coefs[:] = [_as_fraction(c) for t in terms for c in t.coefs.tolist()]
+    else:
+        coefs = np.concatenate([t.coefs for t in terms])
+    return Poly(names, exps, coefs)
 
 
 def quadratic_form(vec: Sequence[Poly], mat: np.ndarray | Sequence[Sequence[Number]]) -> Poly:
     """``vec' mat vec`` for a vector of polynomials and a constant matrix."""
     names = vec[0].names
     exact = any(p.is_exact for p in vec) or (isinstance(mat, list) and any(isinstance(c, Fraction) for r in mat for c in r))
-    acc = Poly.zero(names, exact)
+    terms = []
     m = len(vec)
     for a in range(m):
         for b in range(m):
             c = mat[a][b]
             if c != 0 and vec[a].nterms and vec[b].nterms:
-                acc = acc + (vec[a] * vec[b]) * c
-    return acc
+                terms.append((vec[a] * vec[b]) * c)
+    return poly_sum(names, terms, exact)
 
 
 def linear_part(polys: Sequence[Poly]) -> np.ndarray:
@@ -532,10 +552,7 @@ def affine_field(f: Sequence[Poly], g: Sequence[Sequence[Poly]], u: Sequence[Pol
     """The closed loop ``f + g u`` of an input-affine system (float or exact, following the inputs)."""
     out = []
     for fi, gi in zip(f, g):
-        acc = fi
-        for gij, uj in zip(gi, u):
-            if gij.nterms and uj.nterms:
-                acc = acc + gij * uj
-        out.append(acc)
+        terms = [gij * uj for gij, uj in zip(gi, u) if gij.nterms and uj.nterms]
+        out.append(poly_sum(fi.names, [fi, *terms], fi.is_exact) if terms else fi)
     return out
 

@@ -189,24 +189,25 @@ def rigorous_psd(A: np.ndarray) -> tuple[bool, float]:
 def project_gram(p: Poly, basis: np.ndarray, Q: list[list[Fraction]]) -> tuple[list[list[Fraction]] | None, str]:
     """Least-norm exact correction of Q so that ``m' Q m = p``; None when p is not representable."""
     k = basis.shape[0]
-    classes: dict[tuple[int, ...], list[tuple[int, int]]] = {}
-    rows = [tuple(r) for r in basis.tolist()]
-    for i in range(k):
-        for j in range(k):
-            classes.setdefault(tuple(a + b for a, b in zip(rows[i], rows[j], strict=True)), []).append((i, j))
+    B = np.asarray(basis, dtype=np.int64)
+    classes: dict[tuple[int, ...], list[int]] = {}  # monomial m_i m_j -> the entries i * k + j
+    for e, mono in enumerate(map(tuple, (B[:, None, :] + B[None, :, :]).reshape(k * k, -1).tolist())):
+        classes.setdefault(mono, []).append(e)
     target = p.as_dict()
     for mono, c in target.items():
         if mono not in classes and c != 0:
             return None, f"monomial {mono} of the polynomial is not a product of two basis monomials"
-    out = [row[:] for row in Q]
-    for mono, pairs in classes.items():
-        s = sum((Q[i][j] for i, j in pairs), Fraction(0))
-        r = Fraction(target.get(mono, 0)) - s
+    flat = [v for row in Q for v in row]
+    den = math.lcm(*{v.denominator for v in flat})  # each class sum in integers over one denominator
+    nums = [v.numerator * (den // v.denominator) for v in flat]
+    out = flat[:]
+    for mono, entries in classes.items():
+        r = Fraction(target.get(mono, 0)) - Fraction(sum(nums[e] for e in entries), den)
         if r:
-            corr = r / len(pairs)
-            for i, j in pairs:
-                out[i][j] += corr
-    return out, ""
+            corr = r / len(entries)
+            for e in entries:
+                out[e] += corr
+    return [out[i * k:(i + 1) * k] for i in range(k)], ""
 
 
 def prove_gram(p: Poly | None, basis: np.ndarray, gram: Any, tier: str = "exact") -> TermProof:

@@ -167,3 +167,33 @@ def test_to_casadi_matches_evaluate() -> None:
     rng = np.random.default_rng(1)
     for pt in rng.uniform(-2, 2, size=(20, 2)):
         assert float(fn(pt)) == pytest.approx(float(p.evaluate(pt)), rel=1e-13, abs=1e-12)
+
+
+def test_exact_product_in_integers_is_the_closed_form() -> None:
+    """(x + 1/3)(x - 1/3) = x^2 - 1/9 and (x/2 + y/3)^2 = x^2/4 + xy/3 + y^2/9, in exact rationals."""
+    a = Poly(XY, [[1, 0], [0, 0]], np.array([Fraction(1), Fraction(1, 3)], dtype=object))
+    b = Poly(XY, [[1, 0], [0, 0]], np.array([Fraction(1), Fraction(-1, 3)], dtype=object))
+    assert (a * b).as_dict() == {(0, 0): Fraction(-1, 9), (2, 0): Fraction(1)}
+    c = Poly(XY, [[1, 0], [0, 1]], np.array([Fraction(1, 2), Fraction(1, 3)], dtype=object))
+    assert (c * c).as_dict() == {(2, 0): Fraction(1, 4), (1, 1): Fraction(1, 3), (0, 2): Fraction(1, 9)}
+    assert (c * (c - c)).nterms == 0 and (c * (c - c)).is_exact
+
+
+def test_merged_sums_equal_the_sequential_sums_bit_for_bit() -> None:
+    """lie_derivative / quadratic_form merge their terms once: the floats of adding them one by one."""
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        p = Poly(XY, rng.integers(0, 4, size=(8, 2)), rng.standard_normal(8) * 10.0 ** rng.integers(-6, 6, 8))
+        F = [Poly(XY, rng.integers(0, 4, size=(6, 2)), rng.standard_normal(6)) for _ in range(2)]
+        seq = Poly.zero(XY)
+        for j in range(2):
+            seq = seq + p.diff(j) * F[j]
+        got = lie_derivative(p, F)
+        assert np.array_equal(got.exps, seq.exps) and got.coefs.tobytes() == seq.coefs.tobytes()
+        R = np.array([[2.0, 0.3], [0.3, 1.0]])
+        seq = Poly.zero(XY)
+        for a in range(2):
+            for b in range(2):
+                seq = seq + (F[a] * F[b]) * R[a, b]
+        got = quadratic_form(F, R)
+        assert np.array_equal(got.exps, seq.exps) and got.coefs.tobytes() == seq.coefs.tobytes()

@@ -40,3 +40,14 @@ def test_a_quartic_set_by_qmc_matches_its_area() -> None:
     exact = 4 * math.gamma(1.25) ** 2 / math.gamma(1.5)
     assert m.method == "qmc" and 0 < m.stderr < 0.01 * exact
     assert abs(m.value - exact) <= 4 * m.stderr + 1e-3
+
+
+def test_the_cached_point_matrix_gives_the_same_measure() -> None:
+    """The second measure of a support reuses the points' monomial matrix: same area (3.7081), same bits."""
+    P = _problem([[-2, 2], [-2, 2]])
+    h = parse_poly("1 - x1**4 - x2**4", P.states)
+    first, again = safe_set_measure(h, P), safe_set_measure(h, P)
+    other = safe_set_measure(parse_poly("1 - 0.5*x1**4 - x2**4", P.states), P)  # same support, another h
+    assert first == again and other.value > first.value
+    exact = 4 * math.gamma(1.25) ** 2 / math.gamma(1.5)
+    assert abs(again.value - exact) <= 4 * again.stderr + 1e-3

@@ -8,6 +8,7 @@ vector.  Coefficients are ``float64`` for numerical work or Python
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from fractions import Fraction
 from itertools import combinations_with_replacement
@@ -44,19 +45,21 @@ def monomials_of_degree(nvars: int, mindeg: int, maxdeg: int) -> np.ndarray:
 def unique_monomials(exps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unique exponent rows in graded order and, for every input row, its index among them.
 
-    Rows are encoded as one integer (total degree, then each exponent in mixed radix), whose
-    order is the graded lexicographic order; a 1-D ``np.unique`` on those keys is far cheaper
-    than ``np.unique(axis=0)``.  Falls back to the latter when the keys would overflow.
+    Rows are encoded as one integer (total degree, then each exponent, in the radix max exponent + 1),
+    whose order is the graded lexicographic order; a 1-D ``np.unique`` on those keys is far cheaper
+    than ``np.unique(axis=0)``.  Falls back to the latter when the keys would overflow.  Rows already
+    sorted and unique (the common case: canonical input) are returned as they are, with ``arange``.
     """
     exps = np.asarray(exps, dtype=np.int64)
     if exps.shape[0] == 0:
         return exps, np.zeros(0, dtype=np.int64)
-    deg = exps.sum(axis=1)
-    radix = exps.max(axis=0) + 1
-    if float(deg.max() + 1) * float(np.prod(radix.astype(float))) < 2.0**62:
-        key = deg
-        for j in range(exps.shape[1]):
-            key = key * radix[j] + exps[:, j]
+    n = exps.shape[1]
+    R = int(exps.max()) + 1 if n else 1  # one radix for every exponent: the same order as a per-column radix
+    if R > 0 and (n * (R - 1) + 1) * R**n < 2**62:
+        w = R ** np.arange(n, -1, -1, dtype=np.int64)
+        key = exps.sum(axis=1) * w[0] + exps @ w[1:]
+        if key.size == 1 or bool((key[1:] > key[:-1]).all()):  # already sorted and unique (canonical input)
+            return exps.copy(), np.arange(key.size, dtype=np.int64)
         # np.unique(key, return_index=True, return_inverse=True) without its overhead (small arrays, many calls)
         order = np.argsort(key, kind="stable")
         sk = key[order]
@@ -80,15 +83,36 @@ def combine_terms(exps: np.ndarray, coefs: np.ndarray, nvars: int) -> tuple[np.n
         return exps, np.asarray(coefs).reshape(0)
     uniq, inv = unique_monomials(exps)
     if coefs.dtype == object:
-        acc = [Fraction(0)] * uniq.shape[0]
-        for k, c in zip(inv.tolist(), coefs.tolist(), strict=True):
-            acc[k] += c
         out = np.empty(uniq.shape[0], dtype=object)
+        acc = _fraction_sums(inv.tolist(), coefs.tolist(), uniq.shape[0])
         out[:] = acc
     else:
         out = np.bincount(inv, weights=coefs, minlength=uniq.shape[0]).astype(np.float64)
     keep = np.array([c != 0 for c in out], dtype=bool) if out.dtype == object else out != 0
     return uniq[keep], out[keep]
+
+
+def _fraction_sums(inv: list[int], vals: list[Any], size: int) -> list[Any]:
+    """``acc[k] = Fraction(0) + sum of vals[i] with inv[i] == k``, exactly (the same normalized rationals).
+
+    Rationals are summed as integers over the least common denominator (one gcd per sum instead of one per
+    addition); values of other types take the term-by-term sum.
+    """
+    if not all(type(c) is Fraction for c in vals):
+        acc: list[Any] = [Fraction(0)] * size
+        for k, c in zip(inv, vals, strict=True):
+            acc[k] += c
+        return acc
+    if len(vals) == size:  # no two rows merge: each sum has one term (already normalized)
+        acc = [Fraction(0)] * size
+        for k, c in zip(inv, vals, strict=True):
+            acc[k] = c
+        return acc
+    den = math.lcm(*{c.denominator for c in vals})
+    nums = [0] * size
+    for k, c in zip(inv, vals, strict=True):
+        nums[k] += c.numerator * (den // c.denominator)
+    return [Fraction(v, den) for v in nums]
 
 
 def _as_fraction(c: Any) -> Fraction:
@@ -267,10 +291,31 @@ class Poly:
         exps = (self.exps[:, None, :] + o.exps[None, :, :]).reshape(-1, self.nvars)
         a, b = self.coefs, o.coefs
         if a.dtype == object or b.dtype == object:
-            a = np.array([_as_fraction(c) for c in a.tolist()], dtype=object)
-            b = np.array([_as_fraction(c) for c in b.tolist()], dtype=object)
+            return self._exact_product(o, exps)
         coefs = np.outer(a, b).reshape(-1)
         return Poly(self.names, exps, coefs)
+
+    def _exact_product(self, o: Poly, exps: np.ndarray) -> Poly:
+        """The exact product (``exps``: the exponents of every pair of terms), in integer arithmetic.
+
+        With ``a_i = p_i / La`` and ``b_j = r_j / Lb`` over the least common denominators, the coefficient of a
+        monomial is ``(sum of p_i r_j over its pairs) / (La Lb)``: integer products and sums, one normalization
+        per monomial — the same rationals as summing the Fraction products.
+        """
+        fa = [_as_fraction(c) for c in self.coefs.tolist()]
+        fb = [_as_fraction(c) for c in o.coefs.tolist()]
+        la, lb = math.lcm(*{f.denominator for f in fa}), math.lcm(*{f.denominator for f in fb})
+        ia = np.array([f.numerator * (la // f.denominator) for f in fa], dtype=object)
+        ib = np.array([f.numerator * (lb // f.denominator) for f in fb], dtype=object)
+        uniq, inv = unique_monomials(exps)
+        nums = [0] * uniq.shape[0]
+        for k, v in zip(inv.tolist(), np.outer(ia, ib).reshape(-1).tolist(), strict=True):
+            nums[k] += v
+        den = la * lb
+        keep = np.array([v != 0 for v in nums], dtype=bool)
+        coefs = np.empty(int(keep.sum()), dtype=object)
+        coefs[:] = [Fraction(v, den) for v in nums if v != 0]
+        return Poly(self.names, uniq[keep], coefs, canonical=True)
 
     __rmul__ = __mul__
 
@@ -450,26 +495,46 @@ def moment_vector(exps: np.ndarray, box: Sequence[Sequence[Number]], exact: bool
 
 def lie_derivative(p: Poly, field: Sequence[Poly]) -> Poly:
     """``dp/dx . field``."""
-    acc = Poly.zero(p.names, p.is_exact)
+    terms = []
     for j, fj in enumerate(field):
         dj = p.diff(j)
         if dj.nterms and fj.nterms:
-            acc = acc + dj * fj
-    return acc
+            terms.append(dj * fj)
+    return poly_sum(p.names, terms, p.is_exact)
+
+
+def poly_sum(names: Sequence[str], terms: Sequence[Poly], exact: bool = False) -> Poly:
+    """``sum(terms)`` (the zero polynomial, exact when ``exact``, for none) in one merge of terms.
+
+    The same coefficients, bit for bit, as adding the terms one after another: each monomial's floats are
+    summed in the same order (``np.bincount`` adds its weights in order), rationals are exact either way.
+    """
+    terms = [t for t in terms if t.nterms]
+    if not terms:
+        return Poly.zero(names, exact)
+    if len(terms) == 1 and terms[0].is_exact >= exact:
+        return terms[0]
+    exps = np.vstack([t.exps for t in terms])
+    if exact or any(t.is_exact for t in terms):
+        coefs = np.empty(exps.shape[0], dtype=object)
+        coefs[:] = [_as_fraction(c) for t in terms for c in t.coefs.tolist()]
+    else:
+        coefs = np.concatenate([t.coefs for t in terms])
+    return Poly(names, exps, coefs)
 
 
 def quadratic_form(vec: Sequence[Poly], mat: np.ndarray | Sequence[Sequence[Number]]) -> Poly:
     """``vec' mat vec`` for a vector of polynomials and a constant matrix."""
     names = vec[0].names
     exact = any(p.is_exact for p in vec) or (isinstance(mat, list) and any(isinstance(c, Fraction) for r in mat for c in r))
-    acc = Poly.zero(names, exact)
+    terms = []
     m = len(vec)
     for a in range(m):
         for b in range(m):
             c = mat[a][b]
             if c != 0 and vec[a].nterms and vec[b].nterms:
-                acc = acc + (vec[a] * vec[b]) * c
-    return acc
+                terms.append((vec[a] * vec[b]) * c)
+    return poly_sum(names, terms, exact)
 
 
 def linear_part(polys: Sequence[Poly]) -> np.ndarray:
@@ -487,10 +552,7 @@ def affine_field(f: Sequence[Poly], g: Sequence[Sequence[Poly]], u: Sequence[Pol
     """The closed loop ``f + g u`` of an input-affine system (float or exact, following the inputs)."""
     out = []
     for fi, gi in zip(f, g):
-        acc = fi
-        for gij, uj in zip(gi, u):
-            if gij.nterms and uj.nterms:
-                acc = acc + gij * uj
-        out.append(acc)
+        terms = [gij * uj for gij, uj in zip(gi, u) if gij.nterms and uj.nterms]
+        out.append(poly_sum(fi.names, [fi, *terms], fi.is_exact) if terms else fi)
     return out
 

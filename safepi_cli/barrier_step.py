@@ -11,7 +11,7 @@ from .errors import InfeasibleError
 from .formulation import StepContext, _clean, _even_floor, _mons, _Step, describe, robust, suggestion
 from .poly import Poly, linear_part
 from .safe_set import quadratic_part, safe_set_size
-from .sos import AffinePoly, GramRecord, LinForm
+from .sos import AffinePoly, GramRecord
 
 Z_SEEDS = (0.1, 1.0, 10.0)  # constant Z of the barrier seeds (DESIGN.md section 2: Z may be any polynomial)
 H_COEF_BOUND = 1e3  # |coefficients| of a barrier of degree > 2 (scaled states, h(0) = 1)
@@ -44,7 +44,7 @@ class BarrierStep(StepContext):
         if g_free:
             grad = h.gradient()
             for j in range(P.m):
-                us = prog.new_poly(_mons(self.n, 2 if keep_linear else 1, self.deg.safe_input), f"u_safe_{j}")
+                us = B.input_poly(prog, _mons(self.n, 2 if keep_linear else 1, self.deg.safe_input), f"u_safe_{j}", j)
                 us_aff.append(us)
                 lg = Poly.zero(self.names)
                 for i in range(self.n):
@@ -53,12 +53,7 @@ class BarrierStep(StepContext):
                 if lg.nterms:
                     expr = expr + us * lg
             # objective: int_Omega u_safe' R u_safe = c' (R kron M) c with moment matrix M
-            mons = us_aff[0].exps if us_aff else np.zeros((0, self.n), dtype=np.int64)
-            M = self.moments((mons[:, None, :] + mons[None, :, :]).reshape(-1, self.n)).reshape(len(mons), len(mons))
-            W = np.kron(P.R, M)
-            W = 0.5 * (W + W.T)
-            L = np.linalg.cholesky(W + 1e-14 * np.trace(W) * np.eye(W.shape[0]))
-            prog.minimize(squares=[L.T @ LinForm.stack([prog.coef(u) for u in us_aff])])
+            prog.minimize(squares=[self.input_energy(prog, us_aff)])
         prog.add_sos(expr, "C4", B.margin(expr))
         c7 = []
         if u is not None and P.input_bounds:
@@ -117,8 +112,11 @@ class BarrierStep(StepContext):
                     e = [0] * self.n
                     e[i] += 1
                     e[j] += 1
-                    k = idx[tuple(e)]
-                    row.append(-hv[k] if i == j else -0.5 * hv[k])
+                    k = idx.get(tuple(e))  # absent: a coefficient sparsity leaves out (zero)
+                    if k is None:
+                        row.append(hv[0] * 0.0)
+                    else:
+                        row.append(-hv[k] if i == j else -0.5 * hv[k])
                 Pm.append(row)
             if h_prev is not None and h_prev.degree() == 2:
                 H0, _, _ = quadratic_part(h_prev)
@@ -179,6 +177,8 @@ class BarrierStep(StepContext):
             return cands
         Pl = solve_continuous_lyapunov(A.T, -np.eye(self.n))
         Pl = 0.5 * (Pl + Pl.T)
+        if self.B.sparsity is not None:
+            Pl = self.B.sparsity.restrict_quadratic(Pl)  # a dense guess would make every program dense
         W = Poly.zero(self.names)
         for i in range(self.n):
             for j in range(self.n):

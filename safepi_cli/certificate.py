@@ -71,9 +71,11 @@ def exact_matrix(Q: np.ndarray) -> np.ndarray:
 def _mult(rec: CertRecord, key: str, exact: bool, names: tuple[str, ...]) -> Poly:
     if key not in rec.multipliers:
         return Poly.zero(names, exact)
-    g = rec.multipliers[key]
-    Q = exact_matrix(g.gram) if exact else g.gram
-    return gram_poly(g.basis, Q, names)
+    out = Poly.zero(names, exact)
+    for basis, gram in rec.multipliers[key].blocks():  # a multi-term multiplier: the sum of its terms
+        if basis.shape[0]:
+            out = out + gram_poly(basis, exact_matrix(gram) if exact else gram, names)
+    return out
 
 
 class Certificate:

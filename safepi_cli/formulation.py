@@ -17,7 +17,8 @@ import numpy as np
 from .certificate import CertRecord, generators
 from .facial import STAGES
 from .poly import Poly, lie_derivative, moment_vector, monomials_of_degree, quadratic_form
-from .sos import AffinePoly, GramRecord, SOSProgram, SOSResult, gram_poly
+from .sos import AffinePoly, GramRecord, LinForm, SOSProgram, SOSResult, gram_poly
+from .sparsity import choose as choose_sparsity
 from .spec import Problem
 
 
@@ -89,6 +90,9 @@ class _Builder:
         self.settings = _solver_settings(self.o.solver)
         self.margin_scale = 1.0
         self.reduce = False
+        self.sparsity = choose_sparsity(problem)  # None: dense programs
+        self.dense = False  # set while robust re-solves a failed sparse step dense (auto mode)
+        self.notes: list[str] = [self.sparsity.describe()] if self.sparsity is not None else []
         self.stats: dict[str, float] = {"programs": 0, "formulate": 0.0, "compile": 0.0, "solve": 0.0, "retries": 0,
                                         **{f"removed_{s}": 0 for s in STAGES}, "forced_coefficients": 0}
 
@@ -99,7 +103,21 @@ class _Builder:
         The reduction (forced zeros, facial reduction) runs on the retries of :func:`robust` only: a program
         that solves with margins on its Newton bases does not pay for it.
         """
-        return SOSProgram(self.names, margin_metric=self.P.state_scale, reduce=self.reduce)
+        sparsity = None if self.dense else self.sparsity
+        return SOSProgram(self.names, margin_metric=self.P.state_scale, reduce=self.reduce, sparsity=sparsity)
+
+    def sparse(self) -> bool:
+        """Whether the programs built now are correlatively sparse."""
+        return self.sparsity is not None and not self.dense
+
+    def input_poly(self, prog: SOSProgram, mons: np.ndarray, name: str, j: int) -> AffinePoly:
+        """A decision polynomial of input j (with sparsity: on the states of the cliques input j enters)."""
+        return prog.new_poly(mons, name, within=self.sparsity.inputs[j] if self.sparse() else None)
+
+    def take_notes(self) -> list[str]:
+        """The notes gathered since the last call (sparsity, dense fallbacks), for the next iterate."""
+        out, self.notes = self.notes, []
+        return out
 
     def margin(self, p: AffinePoly, floor: float = 1.0) -> float:
         """Strictness of a Gram block, relative to the fixed part of its polynomial (at least ``floor``)."""
@@ -114,6 +132,7 @@ class _Builder:
 
         Every program's times are added to ``stats`` (kept or not), for honest benchmarks.
         """
+        self.stats["largest_block"] = max([int(self.stats.get("largest_block", 0))] + prog.psd_sizes())
         res = self._timed(prog.solve(self.o.solver, self.settings))
         if res.status in ("numerical_error", "solver_crash") and self.o.solver != "scs":
             # never accept a result the verifier rejects: that is checked by the caller
@@ -335,8 +354,7 @@ def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
         return _Step(False, st.status, result=st.result, cause="numerical",
                      detail=f"with margins: {first.status}; without: {st.status}{nearly}")
 
-    @functools.wraps(step)
-    def wrapper(self: StepContext, *args: Any, **kwargs: Any) -> _Step:
+    def retried(self: StepContext, args: Any, kwargs: Any) -> _Step:
         st = attempt(self, MARGIN_SCALES[0], args, kwargs)
         if st.ok and (st.result is None or _sound(st.result)):
             return st
@@ -354,7 +372,28 @@ def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
             return first
         return margin_free(self, first, args, kwargs)
 
+    @functools.wraps(step)
+    def wrapper(self: StepContext, *args: Any, **kwargs: Any) -> _Step:
+        st = retried(self, args, kwargs)
+        sparse = self.B.sparsity
+        if st.ok or sparse is None or self.B.dense or not sparse.dense_fallback or st.cause not in DENSE_CAUSES:
+            return st
+        # the clique restriction of the decision polynomials can make a feasible program infeasible
+        self.B.dense = True
+        try:
+            st2 = retried(self, args, kwargs)
+        finally:
+            self.B.dense = False
+        if not st2.ok:
+            return st
+        note = f"{step.__name__}: the correlatively sparse program failed ({describe(st)}); solved dense instead"
+        (st2.values["notes"] if isinstance(st2.values.get("notes"), list) else self.B.notes).append(note)
+        return st2
+
     return wrapper
+
+
+DENSE_CAUSES = ("infeasible", "no_interior")  # failures of a sparse step that the dense program may not share
 
 
 def face_hint(res: SOSResult | None) -> str:
@@ -432,6 +471,24 @@ class StepContext:
         if key not in self.moments_cache:
             self.moments_cache[key] = moment_vector(exps, self.P.domain)
         return self.moments_cache[key]
+
+    def input_energy(self, prog: SOSProgram, us: list[AffinePoly]) -> LinForm:
+        """``L' c`` with ``|L' c|^2 = int_Omega u' R u`` for decision inputs u (c their stacked coefficients).
+
+        The Gram of the coefficients has blocks ``R_ab M_ab``, ``M_ab`` the moments of ``mons_a + mons_b`` (each
+        input has its own monomials with sparsity; with shared monomials this is ``R kron M``).
+        """
+        rows = []
+        for a, ua in enumerate(us):
+            row = []
+            for b, ub in enumerate(us):
+                mons = (ua.exps[:, None, :] + ub.exps[None, :, :]).reshape(-1, self.n)
+                row.append(self.P.R[a, b] * self.moments(mons).reshape(ua.exps.shape[0], ub.exps.shape[0]))
+            rows.append(row)
+        W = np.block(rows)
+        W = 0.5 * (W + W.T)
+        L = np.linalg.cholesky(W + 1e-14 * np.trace(W) * np.eye(W.shape[0]))
+        return L.T @ LinForm.stack([prog.coef(u) for u in us])
 
     def int_box(self, p: Poly) -> float:
         return float(self.moments(p.exps) @ p.coefs) if p.nterms else 0.0

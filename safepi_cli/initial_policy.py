@@ -28,7 +28,7 @@ from .errors import InfeasibleError
 from .formulation import _clean, _mons, _sq_norm, _Step, robust
 from .poly import Poly, lie_derivative
 from .safe_set import safe_set_size
-from .sos import AffinePoly, LinForm
+from .sos import AffinePoly
 
 METHOD = "V-u alternation from LQR (Lyapunov region enlargement, Jarvis-Wilson/Tan-Packard)"
 EPS_DECREASE = 1e-3  # dW/dt <= -eps |x|^2 on the region
@@ -80,7 +80,7 @@ class InitialPolicyStep(BarrierStep):
         for j, lg in enumerate(self._lgW(W)):
             # the LQR's linear part is kept (locally optimal); the correction is of degree 2..d_u
             lo = 2 if keep_linear and self.deg.safe_input >= 2 else 1
-            us = prog.new_poly(_mons(self.n, lo, self.deg.safe_input), f"u_safe_{j}")
+            us = B.input_poly(prog, _mons(self.n, lo, self.deg.safe_input), f"u_safe_{j}", j)
             us_aff.append(us)
             if lg.nterms:
                 expr = expr - us * lg
@@ -88,12 +88,7 @@ class InitialPolicyStep(BarrierStep):
         sigma = B.sos_mult(prog, sdeg, "sigma", vanish=True)
         expr = expr - sigma * h
         prog.add_sos(expr, "decrease", B.margin(expr))
-        mons = us_aff[0].exps
-        M = self.moments((mons[:, None, :] + mons[None, :, :]).reshape(-1, self.n)).reshape(len(mons), len(mons))
-        Wm = np.kron(P.R, M)
-        Wm = 0.5 * (Wm + Wm.T)
-        L = np.linalg.cholesky(Wm + 1e-14 * np.trace(Wm) * np.eye(Wm.shape[0]))
-        prog.minimize(squares=[L.T @ LinForm.stack([prog.coef(u) for u in us_aff])])
+        prog.minimize(squares=[self.input_energy(prog, us_aff)])
         res = B.solve(prog)
         if not res.ok:
             return _Step(False, res.status, result=res)

@@ -60,6 +60,11 @@ def check_size(problem: Problem) -> None:
     k, cond, top = largest_gram_block(problem)
     limit = problem.options.max_gram_size
     if k > limit:
+        from .sparsity import choose
+
+        sparse = choose(problem)  # the terms of a correlatively sparse program are what the solver sees
+        if sparse is not None and sparse.sparse_block <= limit:
+            return
         raise InputError(
             f"{problem.path}: degrees/dynamics: the {cond} certificate has degree {top} in {problem.n} states, "
             f"a Gram block of up to {k} monomials ({k * (k + 1) // 2} unknowns), above the limit "

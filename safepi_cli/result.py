@@ -129,6 +129,13 @@ def _bounds_from_json(raw: Any, inputs: tuple[str, ...]) -> dict[str, tuple[floa
 
 
 def gram_to_json(g: GramRecord) -> dict[str, Any]:
+    """A Gram record: ``basis``/``gram`` for one term; ``terms`` (a list of them) for a sum of SOS terms."""
+    if g.terms:
+        return {
+            "terms": [{"basis": t.basis.tolist(), "gram": [[float(v) for v in row] for row in t.gram]} for t in g.terms],
+            "residual": float(g.residual),
+            "min_eig": float(g.min_eig),
+        }
     return {
         "basis": g.basis.tolist(),
         "gram": [[float(v) for v in row] for row in g.gram],

@@ -63,6 +63,11 @@ class Scaling:
         return Poly(p.names, p.exps, p.coefs * self._factors(p.exps, -1), canonical=True)
 
     def gram_to_x(self, g: GramRecord) -> GramRecord:
+        if g.terms:
+            terms = [self.gram_to_x(t) for t in g.terms]
+            min_eig = min(t.min_eig for t in terms)
+            return GramRecord.of_terms(g.name, terms, residual=g.residual, min_eig=min_eig, margin=g.margin,
+                                       projected_min_eig=min_eig, poly=self.to_x(g.poly))
         s = self._factors(g.basis, -1)
         Q = g.gram * np.outer(s, s)
         min_eig = float(np.linalg.eigvalsh(Q).min()) if Q.size else 0.0

@@ -16,13 +16,16 @@ import threading
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from .facial import Reduction, reduce_program
 from .poly import Poly, combine_terms, graded_order, monomials_of_degree, unique_monomials
+
+if TYPE_CHECKING:
+    from .sparsity import Sparsity
 
 #: forced zeros and diagonal facial reduction before every solve (a program may opt out)
 REDUCE_BY_DEFAULT = True
@@ -264,7 +267,12 @@ def gram_map(basis: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
 
 @dataclass
 class GramRecord:
-    """One SOS term of a solved program: ``p = m' Q m`` on ``basis``."""
+    """One SOS condition of a solved program: ``p = m' Q m`` on ``basis``, or ``p = sum_k z_k' Q_k z_k``.
+
+    A multi-term record (correlative sparsity, :mod:`safepi_cli.sparsity`) lists its terms in ``terms``, each a
+    GramRecord with its own basis and Gram block; ``basis`` is then their concatenation and ``gram`` the
+    block-diagonal matrix of the blocks, so that ``m' Q m`` is still the certified polynomial.
+    """
 
     name: str
     basis: np.ndarray
@@ -276,10 +284,24 @@ class GramRecord:
     poly: Poly | None = None  # the certified polynomial p at the solution (floats; informative)
     removed: int = 0  # monomials of the Newton basis the reduction removed (forced zero rows and columns)
     unrepresented: float = 0.0  # largest |coefficient| of p on a monomial no basis pair produces (must be 0)
+    terms: list[GramRecord] = field(default_factory=list)  # the SOS terms of a multi-term condition
 
     @property
     def size(self) -> int:
         return int(self.basis.shape[0])
+
+    def blocks(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(basis, Gram) of every term: the record itself when it has one term."""
+        return [(t.basis, t.gram) for t in self.terms] if self.terms else [(self.basis, self.gram)]
+
+    @classmethod
+    def of_terms(cls, name: str, terms: list[GramRecord], **kw: Any) -> GramRecord:
+        """A multi-term record (one term: that term, renamed)."""
+        if len(terms) == 1:
+            t = terms[0]
+            return cls(name, t.basis, t.gram, **kw)
+        basis = np.vstack([t.basis for t in terms])
+        return cls(name, basis, _block_diag([t.gram for t in terms]), terms=terms, **kw)
 
 
 @dataclass
@@ -320,9 +342,10 @@ class SOSResult:
 class _SOSConstraint:
     name: str
     poly: AffinePoly
-    basis: np.ndarray
-    block: int | None
+    basis: np.ndarray  # of the first term
+    block: int | None  # of the first term
     margin: np.ndarray  # the margin matrix added to the PSD variable (diagonal)
+    terms: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (block, basis) of every SOS term
 
 
 # ---------------------------------------------------------------- linear forms and the program
@@ -433,14 +456,19 @@ class SOSProgram:
     reduce : bool, optional
         Forced zeros and diagonal facial reduction before solving (:mod:`safepi_cli.facial`); default
         :data:`REDUCE_BY_DEFAULT`. Margins apply to the reduced Gram bases.
+    sparsity : Sparsity, optional
+        Correlative sparsity (:mod:`safepi_cli.sparsity`): decision polynomials on the cliques' monomials, SOS
+        multipliers one term per clique, every SOS constraint one term per clique of its own chordal graph.
+        None: one dense Gram block per constraint.
     """
 
     def __init__(self, names: tuple[str, ...] | list[str], margin_metric: tuple[float, ...] | None = None,
-                 reduce: bool | None = None) -> None:
+                 reduce: bool | None = None, sparsity: Sparsity | None = None) -> None:
         self.names = tuple(names)
+        self.sparsity = sparsity
         self._blocks: list[tuple[str, int]] = []  # ("vec", size) or ("psd", k)
         self._sos: list[_SOSConstraint] = []
-        self._multipliers: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
+        self._multipliers: dict[str, list[tuple[int, np.ndarray]]] = {}  # name -> (block, basis) of its terms
         self._eqs: list[LinForm] = []
         self._les: list[LinForm] = []
         self._psd: list[list[list[LinForm]]] = []  # affine symmetric matrices constrained PSD
@@ -462,9 +490,12 @@ class SOSProgram:
         """The coefficient vector of ``p`` as a linear form (rows in ``p.exps`` order)."""
         return LinForm(np.asarray(p.const, dtype=float), dict(p.lin))
 
-    def new_poly(self, monomials: np.ndarray, name: str = "") -> AffinePoly:
-        """A polynomial with free coefficients on the given monomials."""
+    def new_poly(self, monomials: np.ndarray, name: str = "", within: tuple[int, ...] | None = None) -> AffinePoly:
+        """A polynomial with free coefficients on the given monomials (with sparsity: those on a clique, or on
+        the states ``within``)."""
         mons = np.asarray(monomials, dtype=np.int64).reshape(-1, len(self.names))
+        if self.sparsity is not None:
+            mons = mons[self.sparsity.supported(mons, within)]
         mons = mons[graded_order(mons)]
         k = self._block("vec", mons.shape[0])
         return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), {k: sp.identity(mons.shape[0], format="csr")})
@@ -489,15 +520,24 @@ class SOSProgram:
         return np.prod(self._metric[None, :] ** (2 * basis), axis=1)
 
     def new_sos(self, basis: np.ndarray, name: str, margin: float = 0.0) -> AffinePoly:
-        """An SOS polynomial ``m' Q m`` (``Q >= margin * diag(w)``) on the given basis, e.g. an S-procedure multiplier."""
+        """An SOS polynomial ``m' Q m`` (``Q >= margin * diag(w)``) on the given basis, e.g. an S-procedure multiplier.
+
+        With sparsity: ``sum_k z_k' Q_k z_k``, one term per problem clique on the basis monomials supported on it.
+        """
         basis = np.asarray(basis, dtype=np.int64).reshape(-1, len(self.names))
         basis = basis[graded_order(basis)]
-        k = basis.shape[0]
-        blk = self._block("psd", k)
-        mons, A = gram_map(basis)
-        self._margins[blk] = margin * self.margin_diagonal(basis)
-        self._multipliers[name] = (blk, basis, np.diag(self._margins[blk]))
-        return AffinePoly(self.names, mons, np.zeros(mons.shape[0]), {blk: A})
+        parts = self.sparsity.split(basis) if self.sparsity is not None else [basis]
+        parts = parts or [basis]  # nothing on a clique: the dense term (sound, only not sparse)
+        out: AffinePoly | None = None
+        self._multipliers[name] = []
+        for part in parts:
+            blk = self._block("psd", part.shape[0])
+            mons, A = gram_map(part)
+            self._margins[blk] = margin * self.margin_diagonal(part)
+            self._multipliers[name].append((blk, part))
+            term = AffinePoly(self.names, mons, np.zeros(mons.shape[0]), {blk: A})
+            out = term if out is None else out + term
+        return out
 
     # -------------------------------------------------------- constraints
     def add_sos(self, p: AffinePoly | Poly, name: str, margin: float = 0.0) -> np.ndarray:
@@ -514,6 +554,10 @@ class SOSProgram:
             self._eqs.append(self.coef(p))
             self._sos.append(_SOSConstraint(name, p, basis, None, np.zeros((0, 0))))
             return basis
+        if self.sparsity is not None:
+            parts = _sparse_terms(p.exps[mask], basis, len(self.names))
+            if len(parts) > 1:
+                return self._add_sos_terms(p, name, margin, parts)
         mons, A = gram_map(basis)
         # union of the Gram monomials and the support of p: rows of p outside the Gram
         # monomials are forced to zero by rows of zeros in A.
@@ -529,8 +573,32 @@ class SOSProgram:
         margin_matrix = np.diag(self._margins[blk])
         eq = LinForm(np.zeros(AQ.shape[0]), {blk: AQ}) - (E2 @ self.coef(p))
         self._eqs.append(eq)
-        self._sos.append(_SOSConstraint(name, p, basis, blk, margin_matrix))
+        self._sos.append(_SOSConstraint(name, p, basis, blk, margin_matrix, [(blk, basis)]))
         return basis
+
+    def _add_sos_terms(self, p: AffinePoly, name: str, margin: float, parts: list[np.ndarray]) -> np.ndarray:
+        """``p = sum_k z_k' Q_k z_k`` with ``Q_k = S_k + margin * diag(w_k)``, S_k PSD: one equality over all terms."""
+        nv = len(self.names)
+        maps = [gram_map(part) for part in parts]
+        allm = np.vstack([m for m, _ in maps] + [p.exps])
+        uniq, inv = _unique_rows(allm, nv)
+        lin: dict[int, sp.csr_matrix] = {}
+        terms: list[tuple[int, np.ndarray]] = []
+        start = 0
+        for part, (mons, A) in zip(parts, maps):
+            nm = mons.shape[0]
+            E = sp.csr_matrix((np.ones(nm), (inv[start:start + nm], np.arange(nm))), shape=(uniq.shape[0], nm))
+            start += nm
+            blk = self._block("psd", part.shape[0])
+            self._margins[blk] = margin * self.margin_diagonal(part)
+            lin[blk] = (E @ A).tocsr()
+            terms.append((blk, part))
+        npx = p.exps.shape[0]
+        E2 = sp.csr_matrix((np.ones(npx), (inv[start:], np.arange(npx))), shape=(uniq.shape[0], npx))
+        self._eqs.append(LinForm(np.zeros(uniq.shape[0]), lin) - (E2 @ self.coef(p)))
+        first_blk, first = terms[0]
+        self._sos.append(_SOSConstraint(name, p, first, first_blk, np.diag(self._margins[first_blk]), terms))
+        return np.vstack(parts)
 
     def add_equality(self, p: AffinePoly, name: str = "") -> None:
         """Constrain every coefficient of ``p`` to zero."""
@@ -558,8 +626,13 @@ class SOSProgram:
         return np.atleast_2d(np.asarray(weights, dtype=float)) @ self.coef(p)
 
     # -------------------------------------------------------- assembly
+    def psd_sizes(self) -> list[int]:
+        """Sizes of every PSD block of the program (Gram terms, multipliers' terms, matrix constraints)."""
+        return [k for kind, k in self._blocks if kind == "psd"] + [len(m) for m in self._psd]
+
     def gram_sizes(self) -> list[int]:
-        return [int(c.basis.shape[0]) for c in self._sos]
+        """Sizes of the Gram blocks of the SOS constraints (every term of a multi-term one)."""
+        return [int(b.shape[0]) for c in self._sos for _, b in (c.terms or [(c.block, c.basis)])]
 
     def _layout(self, reduced: bool = True) -> tuple[list[int], list[sp.csr_matrix], int]:
         """Column offset of each block in x and the map from vec(block) to its columns.
@@ -730,9 +803,16 @@ class SOSProgram:
             if c.block is None:
                 res.grams[c.name] = GramRecord(c.name, c.basis, np.zeros((0, 0)), _max_abs(res.value(c.poly).coefs))
                 continue
+            if len(c.terms) > 1:
+                res.grams[c.name] = self._gram_terms(c.name, c.terms, res, res.value(c.poly))
+                continue
             res.grams[c.name] = self._gram(c.name, c.block, c.basis, res, res.value(c.poly))
-        for mname, (blk, basis, _M) in self._multipliers.items():
-            res.grams[mname] = self._gram(mname, blk, basis, res, None)
+        for mname, terms in self._multipliers.items():
+            if len(terms) > 1:
+                res.grams[mname] = self._gram_terms(mname, terms, res, None)
+            else:
+                blk, basis = terms[0]
+                res.grams[mname] = self._gram(mname, blk, basis, res, None)
         return res
 
     def _reduce(self) -> None:
@@ -755,9 +835,10 @@ class SOSProgram:
 
     def _face_text(self, blk: int, idx: np.ndarray, v: np.ndarray) -> str:
         """The text of a face the reduction found that is not a coordinate face (``v``: a kernel vector of D)."""
-        name, basis = next(((c.name, c.basis) for c in self._sos if c.block == blk), (None, None))
+        name, basis = next(((c.name, b) for c in self._sos for k, b in c.terms if k == blk), (None, None))
         if name is None:
-            name, basis = next(((n, b) for n, (k, b, _M) in self._multipliers.items() if k == blk), (f"block {blk}", None))
+            name, basis = next(((n, b) for n, terms in self._multipliers.items() for k, b in terms if k == blk),
+                               (f"block {blk}", None))
         v = v / v[np.argmax(np.abs(v))]
         terms = []
         for c, i in zip(v, idx):
@@ -778,6 +859,15 @@ class SOSProgram:
         margins = self._margins.get(blk, np.zeros(k))[idx]
         rec = _gram_record(name, basis[idx], Q[np.ix_(idx, idx)], p, float(margins.min()) if idx.size else 0.0)
         rec.removed = k - idx.size
+        return rec
+
+    def _gram_terms(self, name: str, terms: list[tuple[int, np.ndarray]], res: SOSResult, p: Poly | None) -> GramRecord:
+        """The record of a multi-term condition: each term on its kept basis, checked against p together."""
+        parts = [self._gram(f"{name}[{k}]", blk, basis, res, None) for k, (blk, basis) in enumerate(terms)]
+        parts = [t for t in parts if t.size] or parts[:1]
+        margin = min(t.margin for t in parts)
+        rec = _gram_record_terms(name, parts, p, margin)
+        rec.removed = sum(t.removed for t in parts)
         return rec
 
 
@@ -885,6 +975,44 @@ def _cvxpy_solve(data: dict[str, Any], solver: str, settings: dict[str, Any]) ->
     return status, xv, getattr(stats, "num_iters", None), float(getattr(stats, "solve_time", 0.0) or 0.0)
 
 
+def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
+    k = sum(b.shape[0] for b in blocks)
+    out = np.zeros((k, k), dtype=blocks[0].dtype if blocks else float)
+    i = 0
+    for b in blocks:
+        out[i:i + b.shape[0], i:i + b.shape[0]] = b
+        i += b.shape[0]
+    return out
+
+
+def _sparse_terms(support: np.ndarray, basis: np.ndarray, nvars: int) -> list[np.ndarray]:
+    """The bases of a correlatively sparse decomposition of a polynomial with this support and Newton basis.
+
+    The cliques are those of a chordal extension of the support's own sparsity graph; a monomial whose double
+    no single term can produce any more (not in the support, and no sum of two other monomials of one term) is
+    forced to zero in every term and is dropped, as :func:`newton_basis` does for one term.
+    """
+    from .sparsity import chordal_cliques, split_basis, support_adjacency
+
+    parts = split_basis(basis, chordal_cliques(support_adjacency(support, nvars)))
+    if len(parts) <= 1:
+        return parts
+    supp = {tuple(r) for r in np.asarray(support).tolist()}
+    while True:
+        sums: set[tuple[int, ...]] = set()
+        for part in parts:
+            rows = part.tolist()
+            for i in range(len(rows)):
+                for j in range(i + 1, len(rows)):
+                    sums.add(tuple(a + b for a, b in zip(rows[i], rows[j])))
+        keep = [np.array([tuple(2 * v for v in r) in supp or tuple(2 * v for v in r) in sums for r in part.tolist()],
+                         dtype=bool) for part in parts]
+        if all(k.all() for k in keep):
+            break
+        parts = [part[k] for part, k in zip(parts, keep) if k.any()]
+    return parts
+
+
 def _max_abs(x: np.ndarray) -> float:
     return float(np.max(np.abs(x))) if x.size else 0.0
 
@@ -902,6 +1030,60 @@ def _gram_record(name: str, basis: np.ndarray, Q: np.ndarray, p: Poly | None, ma
     elif p is not None:
         unrep = _max_abs(p.coefs)
     return GramRecord(name, basis, Q, resid, min_eig, margin, proj, p, unrepresented=unrep)
+
+
+def _gram_record_terms(name: str, parts: list[GramRecord], p: Poly | None, margin: float) -> GramRecord:
+    """The record of ``p = sum_k z_k' Q_k z_k``: residual, smallest eigenvalues (plain and after the joint
+    least-norm projection onto the identity) and the largest coefficient of p no term produces."""
+    min_eig = min(t.min_eig for t in parts)
+    resid, proj, unrep = 0.0, min_eig, 0.0
+    if p is not None:
+        total = Poly.zero(p.names)
+        for t in parts:
+            if t.size:
+                total = total + gram_poly(t.basis, t.gram, p.names)
+        resid = _max_abs((total - p).coefs)
+        projected = project_grams_float([t.basis for t in parts], [t.gram for t in parts], p)
+        proj = min(float(np.linalg.eigvalsh(Q).min()) for Q in projected if Q.size)
+        produced = {tuple(r) for t in parts for r in gram_map(t.basis)[0].tolist()}
+        unrep = max((abs(float(c)) for e, c in zip(p.exps.tolist(), p.coefs.tolist()) if tuple(e) not in produced),
+                    default=0.0)
+    terms = [GramRecord(t.name, t.basis, t.gram, 0.0, t.min_eig, t.margin, t.min_eig) for t in parts]
+    return GramRecord.of_terms(name, terms, residual=resid, min_eig=min_eig, margin=margin, projected_min_eig=proj,
+                               poly=p, unrepresented=unrep)
+
+
+def project_grams_float(bases: list[np.ndarray], Qs: list[np.ndarray], p: Poly) -> list[np.ndarray]:
+    """The joint least-norm correction of the Gram blocks of ``p = sum_k z_k' Q_k z_k`` (floats).
+
+    The stacked coefficient map ``[A_1 ... A_K]`` is still diagonal over monomial pairs (of all terms): each
+    residual is spread equally over every pair, in every term, that produces its monomial.
+    """
+    maps = [gram_map(b) for b in bases]
+    allm = np.vstack([m for m, _ in maps])
+    uniq, inv = _unique_rows(allm, allm.shape[1])
+    target = np.zeros(uniq.shape[0])
+    pos = {tuple(r): i for i, r in enumerate(uniq.tolist())}
+    for e, c in zip(p.exps.tolist(), p.coefs.tolist()):
+        i = pos.get(tuple(e))
+        if i is not None:
+            target[i] = float(c)
+    lifted, start = [], 0
+    for mons, A in maps:
+        nm = mons.shape[0]
+        E = sp.csr_matrix((np.ones(nm), (inv[start:start + nm], np.arange(nm))), shape=(uniq.shape[0], nm))
+        lifted.append((E @ A).tocsr())
+        start += nm
+    vecs = [Q.reshape(-1, order="F") for Q in Qs]
+    produced = sum((A @ v for A, v in zip(lifted, vecs)), np.zeros(uniq.shape[0]))
+    counts = sum((np.asarray(A.sum(axis=1)).reshape(-1) for A in lifted), np.zeros(uniq.shape[0]))
+    r = (target - produced) / np.maximum(counts, 1.0)
+    out = []
+    for A, v, b in zip(lifted, vecs, bases):
+        k = b.shape[0]
+        M = (v + A.T @ r).reshape(k, k, order="F")
+        out.append(0.5 * (M + M.T))
+    return out
 
 
 def project_gram_float(basis: np.ndarray, Q: np.ndarray, p: Poly) -> np.ndarray:

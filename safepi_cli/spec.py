@@ -58,16 +58,18 @@ class Options:
     seed: int = 0
     scale_states: bool = True  # solve in z = D^-1 x, D powers of two from the domain (exact)
     max_gram_size: int = 150  # refuse (before building) an SOS program whose Gram block would exceed this
+    sparsity: str = "auto"  # auto | dense | correlative: SOS terms per clique (safepi_cli.sparsity)
 
 
 OPTION_TYPES: dict[str, type | tuple[type, ...]] = {
     "K_delta": (int, float), "max_iterations": int, "tolerance": (int, float), "localize": bool,
     "monotone": str, "eps_V": (int, float), "eps_h": (int, float), "gram_margin": (int, float),
     "alternation_rounds": int, "barrier_rounds": int, "solver": str, "seed": int, "scale_states": bool,
-    "max_gram_size": int,
+    "max_gram_size": int, "sparsity": str,
 }
 # the field definitions below are the strict parser's and the JSON Schema's (safepi_cli.schema) single source
-OPTION_CHOICES: dict[str, tuple[str, ...]] = {"monotone": ("global", "local", "off"), "solver": ("clarabel", "scs", "mosek")}
+OPTION_CHOICES: dict[str, tuple[str, ...]] = {"monotone": ("global", "local", "off"), "solver": ("clarabel", "scs", "mosek"),
+                                              "sparsity": ("auto", "dense", "correlative")}
 CASELESS_OPTIONS = ("solver",)  # the choice is matched ignoring case
 DEGREE_RANGE = (0, 12)
 DEGREE_MINIMA = {"value": 2, "barrier": 1}

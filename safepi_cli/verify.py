@@ -188,25 +188,80 @@ def rigorous_psd(A: np.ndarray) -> tuple[bool, float]:
 
 def project_gram(p: Poly, basis: np.ndarray, Q: list[list[Fraction]]) -> tuple[list[list[Fraction]] | None, str]:
     """Least-norm exact correction of Q so that ``m' Q m = p``; None when p is not representable."""
-    k = basis.shape[0]
-    classes: dict[tuple[int, ...], list[tuple[int, int]]] = {}
-    rows = [tuple(r) for r in basis.tolist()]
-    for i in range(k):
-        for j in range(k):
-            classes.setdefault(tuple(a + b for a, b in zip(rows[i], rows[j], strict=True)), []).append((i, j))
+    out, why = project_grams(p, [basis], [Q])
+    return (out[0] if out is not None else None), why
+
+
+def project_grams(p: Poly, bases: list[np.ndarray], Qs: list[list[list[Fraction]]]
+                  ) -> tuple[list[list[list[Fraction]]] | None, str]:
+    """Least-norm exact correction of the blocks Q_k so that ``sum_k z_k' Q_k z_k = p``; None when not representable.
+
+    The stacked coefficient map of all blocks is diagonal over monomial pairs (of every term): each coefficient
+    residual is spread equally over all pairs, in all terms, that produce its monomial.
+    """
+    classes: dict[tuple[int, ...], list[tuple[int, int, int]]] = {}
+    for t, basis in enumerate(bases):
+        rows = [tuple(r) for r in basis.tolist()]
+        for i in range(len(rows)):
+            for j in range(len(rows)):
+                classes.setdefault(tuple(a + b for a, b in zip(rows[i], rows[j], strict=True)), []).append((t, i, j))
     target = p.as_dict()
     for mono, c in target.items():
         if mono not in classes and c != 0:
-            return None, f"monomial {mono} of the polynomial is not a product of two basis monomials"
-    out = [row[:] for row in Q]
+            return None, f"monomial {mono} of the polynomial is not a product of two basis monomials of one term"
+    out = [[row[:] for row in Q] for Q in Qs]
     for mono, pairs in classes.items():
-        s = sum((Q[i][j] for i, j in pairs), Fraction(0))
+        s = sum((Qs[t][i][j] for t, i, j in pairs), Fraction(0))
         r = Fraction(target.get(mono, 0)) - s
         if r:
             corr = r / len(pairs)
-            for i, j in pairs:
-                out[i][j] += corr
+            for t, i, j in pairs:
+                out[t][i][j] += corr
     return out, ""
+
+
+def prove_terms(p: Poly | None, blocks: list[tuple[np.ndarray, Any]], tier: str = "exact") -> list[TermProof]:
+    """Prove ``p = sum_k z_k' Q_k z_k`` with every Q_k PSD after the joint exact projection (one proof per term).
+
+    ``p=None``: the blocks define the polynomial (a multiplier); each is proven PSD as it is.
+    """
+    if len(blocks) == 1 or p is None:
+        return [prove_gram(p if len(blocks) == 1 else None, b, g, tier) for b, g in blocks]
+    shaped = []
+    for basis, gram in blocks:
+        k = basis.shape[0]
+        Qf = np.asarray(gram, dtype=float)
+        if k == 0 or Qf.shape != (k, k) or not np.all(np.isfinite(Qf)):
+            return [TermProof("failed", 0.0, "a term's Gram matrix is empty or does not match its basis")]
+        shaped.append((basis, Qf))
+    if tier == "numeric":
+        total = Poly.zero(p.names)
+        for basis, Qf in shaped:
+            total = total + gram_poly(basis, Qf, p.names)
+        resid = float(np.max(np.abs((total - p.to_float()).coefs), initial=0.0))
+        lam = min(float(np.linalg.eigvalsh(0.5 * (Qf + Qf.T)).min()) for _, Qf in shaped)
+        ok = lam >= -1e-9 and resid <= 1e-6
+        return [TermProof("numeric" if ok else "failed", lam, f"residual {resid:.2e}")]
+    Qs, why = project_grams(p, [b for b, _ in shaped], [to_fraction_matrix(Qf) for _, Qf in shaped])
+    if Qs is None:
+        return [TermProof("failed", 0.0, why)]
+    return [_psd_proof(Q, tier) for Q in Qs]
+
+
+def _psd_proof(Q: list[list[Fraction]], tier: str) -> TermProof:
+    """The exact (FLINT or LDL') or rigorous PSD proof of one projected rational block."""
+    k = len(Q)
+    verdict = exact_psd(Q) if k <= EXACT_LIMIT and tier == "exact" else None
+    if verdict is not None:
+        ok, margin = verdict
+        if ok:
+            return TermProof("exact", margin)
+        return TermProof("failed", margin, f"not PSD after exact projection (smallest eigenvalue about {margin:.3g})")
+    A = np.array([[float(v) for v in row] for row in Q])
+    ok, margin = rigorous_psd(A)
+    if ok:
+        return TermProof("rigorous", margin)
+    return TermProof("failed", margin, f"not provably PSD (eigenvalue bound {margin:.3g})")
 
 
 def prove_gram(p: Poly | None, basis: np.ndarray, gram: Any, tier: str = "exact") -> TermProof:
@@ -231,23 +286,21 @@ def prove_gram(p: Poly | None, basis: np.ndarray, gram: Any, tier: str = "exact"
         Q, why = project_gram(p, basis, Q)
         if Q is None:
             return TermProof("failed", 0.0, why)
-    verdict = exact_psd(Q) if k <= EXACT_LIMIT and tier == "exact" else None
-    if verdict is not None:
-        ok, margin = verdict
-        if ok:
-            return TermProof("exact", margin)
-        return TermProof("failed", margin, f"not PSD after exact projection (smallest eigenvalue about {margin:.3g})")
-    A = np.array([[float(v) for v in row] for row in Q])
-    ok, margin = rigorous_psd(A)
-    if ok:
-        return TermProof("rigorous", margin)
-    return TermProof("failed", margin, f"not provably PSD (eigenvalue bound {margin:.3g})")
+    return _psd_proof(Q, tier)
 
 
 # ---------------------------------------------------------------- result file → checks
 
 
 def _gram_json(d: dict[str, Any], names: tuple[str, ...], where: str) -> GramRecord:
+    """A stored Gram record: ``basis``/``gram``, or ``terms`` (a list of them) for a sum of SOS terms."""
+    if isinstance(d, dict) and "terms" in d:
+        if not isinstance(d["terms"], list) or not d["terms"]:
+            raise InputError(f"{where}: terms must be a non-empty list")
+        terms = [_gram_json(t, names, f"{where}.terms[{k}]") for k, t in enumerate(d["terms"])]
+        if any(t.terms for t in terms):
+            raise InputError(f"{where}: a term cannot have terms")
+        return GramRecord.of_terms(where, terms) if len(terms) > 1 else terms[0]
     try:
         basis = np.array(d["basis"], dtype=np.int64).reshape(-1, len(names))
         if basis.size and (basis.min() < 0 or basis.max() > MAX_EXPONENT):
@@ -324,8 +377,9 @@ def verify_iterate(pd: ProblemData, it: dict[str, Any], prev: dict[str, Any] | N
         except (KeyError, IndexError, ValueError) as exc:
             out.append(CertCheck(idx, rec.kind, rec.name, rec.claim, "failed", 0.0, f"cannot rebuild: {exc}"))
             continue
-        proofs = [prove_gram(p, rec.sos.basis, rec.sos.gram, tier)]
-        proofs += [prove_gram(None, g.basis, g.gram, tier) for g in rec.multipliers.values()]
+        proofs = prove_terms(p, rec.sos.blocks(), tier)
+        for g in rec.multipliers.values():
+            proofs += prove_terms(None, g.blocks(), tier)
         if rec.kind == "C6" and not (ctx.h is not None and ctx.h.evaluate(np.zeros(len(names), dtype=object)) > 0):
             proofs.append(TermProof("failed", 0.0, "h(0) <= 0: the origin is not inside the safe set"))
         worst = max(proofs, key=lambda t: TIERS.index(t.tier))

@@ -1,0 +1,152 @@
+"""Duffing chain: correlative sparsity against the dense programs, per number of states n (issue 11, item 3).
+
+A chain of n/2 coupled Duffing oscillators,
+
+    x_{2i-1}' = x_{2i},   x_{2i}' = -x_{2i-1} - x_{2i-1}^3 - 0.5 x_{2i} + 0.2 x_{2i+1} + u_i,
+
+one unsafe ball, q = |x|^2, R = I, degrees value 4, barrier 2, safe_input 3, no initial policy (the LQR of the
+linearization; with sparsity restricted to the cliques). Each (n, mode) case runs `safepi solve` in a child
+process (its peak RSS is the child's ``ru_maxrss``) and prints: status, iterations, wall, the solver's share of
+it, the largest PSD block of any program, the peak RSS; then the ratio sparse / dense wall per n where both ran,
+and the tiers of `safepi verify` (every block exact?) when asked.
+
+    .venv/bin/python benchmarks/duffing.py --cases 4:dense,4:correlative,6:auto [--verify] [--out DIR]
+
+The dense programs grow like comb(n + 3, 3)^2 in memory: n = 8 dense needs > 10 GB and > 450 s per solve,
+so it is not in the default cases.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+EXTRA = ""  # more options, e.g. ", localize: false"
+DEFAULT_CASES = "4:dense,4:correlative,6:correlative,8:correlative,10:correlative"
+
+
+def problem_yaml(n: int, mode: str, extra: str = "") -> str:
+    """The Duffing chain with n states (n even) and ``options.sparsity: mode`` (``extra``: more options)."""
+    if n % 2 or n < 2:
+        raise ValueError("n must be even and at least 2")
+    states = [f"x{i}" for i in range(1, n + 1)]
+    inputs = [f"u{i}" for i in range(1, n // 2 + 1)]
+    dyn = []
+    for i in range(1, n // 2 + 1):
+        a, b = 2 * i - 1, 2 * i
+        dyn.append(f"  x{a}: x{b}")
+        coupling = f" + 0.2*x{b + 1}" if b + 1 <= n else ""
+        dyn.append(f"  x{b}: -x{a} - x{a}**3 - 0.5*x{b}{coupling} + u{i}")
+    ball = " + ".join(["(x1 - 0.8)**2", "(x2 - 0.8)**2"] + [f"x{i}**2" for i in range(3, n + 1)]) + " <= 0.09"
+    R = [[1 if i == j else 0 for j in range(n // 2)] for i in range(n // 2)]
+    return "\n".join([
+        f"name: duffing{n}_{mode}",
+        f"description: chain of {n // 2} coupled Duffing oscillators (benchmarks/duffing.py)",
+        f"states: [{', '.join(states)}]",
+        f"inputs: [{', '.join(inputs)}]",
+        "dynamics:", *dyn,
+        "cost:",
+        f"  q: {' + '.join(f'{s}**2' for s in states)}",
+        f"  R: {json.dumps(R)}",
+        "unsafe:",
+        f"  - {ball}",
+        f"domain: {json.dumps([[-1, 1]] * n)}",
+        "degrees: {value: 4, barrier: 2, safe_input: 3}",
+        f"options: {{max_iterations: 3, sparsity: {mode}, max_gram_size: 400{extra}}}",
+        "",
+    ])
+
+
+def measured(cmd: list[str]) -> tuple[subprocess.CompletedProcess, float, int]:
+    """Run ``cmd`` from a fresh intermediate process: (its outcome, wall seconds, its peak RSS in KiB).
+
+    ``RUSAGE_CHILDREN`` is a maximum over every child ever waited for; the intermediate process has one child
+    only, so its report is this command's own peak.
+    """
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, __file__, "--measure", "--", *cmd], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    lines = proc.stdout.rstrip("\n").rsplit("\n", 1)
+    info = json.loads(lines[-1])
+    out = subprocess.CompletedProcess(cmd, info["rc"], lines[0] if len(lines) > 1 else "", proc.stderr)
+    return out, wall, int(info["rss"])
+
+
+def _measure(cmd: list[str]) -> None:
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    sys.stderr.write(proc.stderr)
+    sys.stdout.write(proc.stdout.rstrip("\n") + "\n")
+    print(json.dumps({"rc": proc.returncode, "rss": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}))
+
+
+def run_case(n: int, mode: str, out: Path, verify: bool) -> dict:
+    """Solve (and verify) one case in child processes; the numbers of its result file."""
+    out.mkdir(parents=True, exist_ok=True)
+    yml = out / f"duffing{n}_{mode}.yaml"
+    yml.write_text(problem_yaml(n, mode, EXTRA))
+    proc, wall, rss = measured([str(ROOT / ".venv/bin/safepi"), "solve", str(yml), "--out", str(out)])
+    row = {"n": n, "mode": mode, "exit": proc.returncode, "wall": wall, "rss_gb": rss / 2**20}
+    res = out / f"duffing{n}_{mode}" / "result.json"
+    if not res.exists():
+        row.update(status="no result", detail=(proc.stderr or proc.stdout).strip().splitlines()[-1:])
+        return row
+    data = json.loads(res.read_text())
+    t = data.get("timing", {})
+    iterates = data.get("iterates", [])
+    row.update(status=data.get("status"), iterations=len(iterates), solver=float(t.get("solve", 0.0)),
+               largest=t.get("largest_block"), int_V=(iterates[-1].get("int_V") if iterates else None),
+               notes=[x for it in iterates for x in it.get("notes", []) if "sparse" in x])
+    if verify:
+        v, row["verify_wall"], _ = measured([str(ROOT / ".venv/bin/safepi"), "verify", str(res), "--json"])
+        try:
+            rep = json.loads(v.stdout)
+            tiers = sorted({c["tier"] for c in rep.get("checks", []) if c.get("id", "").startswith("C")})
+            row["verify"] = f"{'ok' if rep.get('ok') else 'FAILED'} tiers={'/'.join(tiers)}"
+        except json.JSONDecodeError:
+            row["verify"] = f"exit {v.returncode}: {(v.stderr or v.stdout).strip()[-200:]}"
+    return row
+
+
+def main() -> None:
+    if len(sys.argv) > 2 and sys.argv[1] == "--measure":
+        _measure(sys.argv[3:])
+        return
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", default=DEFAULT_CASES, help="comma-separated n:mode (mode: dense|correlative|auto)")
+    ap.add_argument("--out", default=str(ROOT / "results" / "bench_duffing"))
+    ap.add_argument("--verify", action="store_true", help="run `safepi verify` on every result (tiers)")
+    args = ap.parse_args()
+    rows = []
+    head = f"{'n':>3} {'mode':<12} {'status':<12} {'iters':>5} {'wall s':>8} {'solver':>7} {'block':>6} " \
+           f"{'RSS GB':>7} {'int V':>10}  verify"
+    print(head)
+    print("-" * len(head))
+    for case in args.cases.split(","):
+        n_s, mode = case.split(":")
+        row = run_case(int(n_s), mode, Path(args.out), args.verify)
+        rows.append(row)
+        share = f"{100 * row.get('solver', 0.0) / row['wall']:.0f}%" if row.get("solver") is not None else "-"
+        iv = row.get("int_V")
+        print(f"{row['n']:>3} {mode:<12} {str(row.get('status')):<12} {str(row.get('iterations', '-')):>5} "
+              f"{row['wall']:8.1f} {share:>7} {str(row.get('largest', '-')):>6} {row['rss_gb']:7.2f} "
+              f"{(f'{iv:.6g}' if iv is not None else '-'):>10}  {row.get('verify', '')}", flush=True)
+        for note in row.get("notes", [])[:3]:
+            print(f"    note: {note}")
+        if row.get("detail"):
+            print(f"    {row['detail']}")
+    print()
+    by = {(r["n"], r["mode"]): r for r in rows}
+    for (n, mode), r in sorted(by.items()):
+        d = by.get((n, "dense"))
+        if mode != "dense" and d is not None:
+            print(f"n = {n}: {mode} / dense wall = {r['wall'] / d['wall']:.3f}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,250 @@
+"""Correlative sparsity (Waki, Kim, Kojima, Muramatsu 2006) for the SOS programs of large problems.
+
+An SOS constraint ``p in Sigma`` whose variables interact sparsely is replaced by ``p = sum_k z_k' Q_k z_k``,
+``Q_k`` PSD, where ``z_k`` holds the monomials of the Gram basis supported on the k-th maximal clique ``C_k`` of
+a chordal extension of the *correlative sparsity graph* of p (an edge ``x_i - x_j`` when some monomial of p
+contains both). Blocks of size ``comb(|C_k| + d, d)`` replace one block of size ``comb(n + d, d)``.
+
+The decomposition is sound whatever the cliques are (every term is a square: the exact verifier checks the sum
+of terms, see :mod:`safepi_cli.verify`), but it is only *useful* when the polynomials are sparse. The
+decision polynomials of a program (V, h, Z, u_safe, W, the S-procedure multipliers) are therefore restricted to
+the problem's cliques: a decision polynomial has free coefficients only on monomials whose variables lie in one
+clique of the *problem graph*, and an SOS multiplier is itself a sum of one SOS term per problem clique. The
+problem graph joins ``x_i`` and ``x_j`` when
+
+- they appear in one monomial of ``f``, ``g``, ``q``, an unsafe or initial set polynomial or the initial policy;
+- ``x_j`` appears in ``f_i`` or ``g_ia`` (the dynamics of ``x_i`` depend on ``x_j``);
+- ``g_ia`` and ``g_ja`` are both nonzero for an input ``a`` (one input moves both), or for inputs coupled by R.
+
+This restriction is a (conservative) choice of the search space: it can make a program infeasible that the
+dense one solves; the ``auto`` mode then falls back to the dense program (:func:`choose`).
+
+Chordal extension and maximal cliques: chompack's symbolic Cholesky factorization with an AMD ordering.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .poly import Poly, linear_part
+
+if TYPE_CHECKING:
+    from .spec import Problem
+
+#: ``options.sparsity``: auto (correlative when the dense block would exceed AUTO_ABOVE and the cliques help),
+#: dense (one Gram block per constraint, always), correlative (always, with the problem's cliques)
+MODES = ("auto", "dense", "correlative")
+AUTO_ABOVE = 80  # auto: correlative sparsity when the dense estimate of the largest Gram block exceeds this
+DENSE_FALLBACK_LIMIT = 120  # auto: a sparse step that fails is re-solved dense only up to this dense block size
+
+
+def chordal_cliques(adjacency: np.ndarray) -> list[tuple[int, ...]]:
+    """Maximal cliques of a chordal extension of the graph with this (symmetric, boolean) adjacency matrix.
+
+    Sorted: each clique ascending, the cliques lexicographically. An isolated vertex is a clique of its own.
+    """
+    import chompack
+    from cvxopt import amd, spmatrix
+
+    A = np.asarray(adjacency, dtype=bool)
+    n = A.shape[0]
+    if n == 0:
+        return []
+    lo = np.tril(A | A.T, -1)
+    i, j = np.nonzero(lo)
+    rows = np.concatenate([np.arange(n), i]).tolist()
+    cols = np.concatenate([np.arange(n), j]).tolist()
+    sym = chompack.symbolic(spmatrix(1.0, rows, cols, (n, n)), p=amd.order)
+    perm = list(sym.p)
+    cliques = {tuple(sorted(int(perm[c]) for c in cq)) for cq in sym.cliques()}
+    return sorted(cliques)
+
+
+def support_adjacency(exps: np.ndarray, nvars: int) -> np.ndarray:
+    """The correlative sparsity graph of a support: ``x_i - x_j`` when one monomial contains both."""
+    B = (np.asarray(exps).reshape(-1, nvars) > 0).astype(np.int64)
+    return (B.T @ B) > 0
+
+
+def supported(mons: np.ndarray, cliques: list[tuple[int, ...]] | tuple[tuple[int, ...], ...]) -> np.ndarray:
+    """Mask of the monomials whose variables all lie in one clique (the constant lies in every clique)."""
+    mons = np.asarray(mons)
+    if mons.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    used = mons > 0
+    out = np.zeros(mons.shape[0], dtype=bool)
+    for c in cliques:
+        outside = np.ones(mons.shape[1], dtype=bool)
+        outside[list(c)] = False
+        out |= ~used[:, outside].any(axis=1)
+    return out
+
+
+def split_basis(basis: np.ndarray, cliques: list[tuple[int, ...]] | tuple[tuple[int, ...], ...]) -> list[np.ndarray]:
+    """One basis per clique: the monomials of ``basis`` supported on it (empty ones dropped).
+
+    A monomial in several cliques (the constant, a variable of a separator) is in each of their bases.
+    """
+    out = []
+    for c in cliques:
+        part = basis[supported(basis, [c])]
+        if part.shape[0]:
+            out.append(part)
+    return out
+
+
+@dataclass(frozen=True)
+class Sparsity:
+    """How the SOS programs of one problem are decomposed.
+
+    Attributes
+    ----------
+    cliques : tuple of tuple of int
+        The problem's cliques: the supports of the decision polynomials and of the multipliers' terms.
+    auto : bool
+        Chosen by ``options.sparsity: auto`` (a failed sparse step may then be re-solved dense).
+    dense_block : int
+        The dense estimate of the largest Gram block (:func:`safepi_cli.precheck.largest_gram_block`).
+    sparse_block : int
+        The estimate with the cliques (:func:`sparse_block_estimate`).
+    """
+
+    cliques: tuple[tuple[int, ...], ...]
+    inputs: tuple[tuple[int, ...], ...] = ()  # per input: the states of the cliques holding a state it enters
+    auto: bool = False
+    dense_block: int = 0
+    sparse_block: int = 0
+
+    def supported(self, mons: np.ndarray, within: tuple[int, ...] | None = None) -> np.ndarray:
+        """Monomials on one clique (``within``: on these states instead)."""
+        return supported(mons, self.cliques if within is None else (within,))
+
+    def split(self, basis: np.ndarray) -> list[np.ndarray]:
+        return split_basis(basis, self.cliques)
+
+    def restrict_quadratic(self, P: np.ndarray) -> np.ndarray:
+        """A positive definite matrix with the cliques' pattern from P: P's entries on the pattern when that is
+        positive definite, else P's diagonal (for a guess ``x' P x`` of a quadratic Lyapunov function)."""
+        n = P.shape[0]
+        mask = np.zeros((n, n), dtype=bool)
+        for c in self.cliques:
+            mask[np.ix_(c, c)] = True
+        Pm = np.where(mask, P, 0.0)
+        return Pm if np.linalg.eigvalsh(Pm).min() > 0 else np.diag(np.diag(P))
+
+    @property
+    def dense_fallback(self) -> bool:
+        """Whether a sparse step that fails may be re-solved dense (auto mode, dense block affordable)."""
+        return self.auto and self.dense_block <= DENSE_FALLBACK_LIMIT
+
+    def describe(self) -> str:
+        sizes = sorted({len(c) for c in self.cliques})
+        return (f"correlative sparsity: {len(self.cliques)} cliques of {'/'.join(map(str, sizes))} states; "
+                f"largest Gram block about {self.sparse_block} (dense: {self.dense_block})")
+
+
+def problem_adjacency(problem: Problem) -> np.ndarray:
+    """The problem graph (see the module docstring) as a boolean adjacency matrix."""
+    P = problem
+    n = P.n
+    A = np.eye(n, dtype=bool)
+    polys = list(P.f) + [gij for row in P.g for gij in row]
+    if P.q is not None:
+        polys.append(P.q)
+    for S in list(P.unsafe) + ([P.initial_set] if P.initial_set is not None else []):
+        polys += list(S.polys)
+    polys += list(P.initial_policy or [])
+    for p in polys:
+        if p.nterms:
+            A |= support_adjacency(p.exps, n)
+
+    def used(p: Poly) -> np.ndarray:
+        return (p.exps > 0).any(axis=0) if p.nterms else np.zeros(n, dtype=bool)
+
+    m = P.m
+    moved = np.zeros((m, n), dtype=bool)  # states each input enters
+    for i in range(n):
+        A[i] |= used(P.f[i])
+        for a in range(m):
+            gia = P.g[i][a]
+            if gia.nterms:
+                A[i] |= used(gia)
+                moved[a, i] = True
+    R = np.asarray(P.R) if m else np.zeros((0, 0))
+    for a in range(m):
+        for b in range(m):
+            if a == b or R[a, b] != 0:
+                A |= np.outer(moved[a], moved[b])
+    return A | A.T
+
+
+def sparse_block_estimate(problem: Problem, cliques: tuple[tuple[int, ...], ...], top: int) -> int:
+    """Largest Gram block with the cliques, for a condition of degree ``top``.
+
+    A condition's graph is estimated as the square of the clique graph (``dV/dx_i F_i`` joins the clique of
+    ``x_i`` with the states ``F_i`` depends on); its largest chordal clique of ``s`` states has a half-degree
+    basis of ``comb(s + top / 2, s)`` monomials.
+    """
+    n = problem.n
+    C = np.zeros((n, n), dtype=bool)
+    for c in cliques:
+        C[np.ix_(c, c)] = True
+    G = problem_adjacency(problem) | C
+    G2 = (G.astype(np.int64) @ G.astype(np.int64)) > 0
+    s = max((len(c) for c in chordal_cliques(G2)), default=1)
+    return math.comb(s + top // 2, s)
+
+
+def choose(problem: Problem) -> Sparsity | None:
+    """The decomposition ``options.sparsity`` asks for: None for dense programs.
+
+    ``auto``: correlative when the dense estimate of the largest block exceeds :data:`AUTO_ABOVE` and the
+    cliques bring it down (the corpus problems are all below: their programs are unchanged).
+    """
+    from .precheck import largest_gram_block
+
+    mode = getattr(problem.options, "sparsity", "auto")
+    if mode == "dense":
+        return None
+    dense, _cond, top = largest_gram_block(problem)
+    if mode == "auto" and dense <= AUTO_ABOVE:
+        return None
+    cliques = tuple(chordal_cliques(problem_adjacency(problem)))
+    est = sparse_block_estimate(problem, cliques, top)
+    if mode == "auto" and (len(cliques) <= 1 or est >= dense):
+        return None
+    return Sparsity(cliques, input_states(problem, cliques), auto=mode == "auto", dense_block=dense,
+                    sparse_block=min(est, dense))
+
+
+def input_states(problem: Problem, cliques: tuple[tuple[int, ...], ...]) -> tuple[tuple[int, ...], ...]:
+    """Per input a: the states of the cliques that hold a state a enters (the support of u_a and its correction:
+    ``u_a^2`` and ``dV/dx_i g_ia u_a`` then stay within the cliques of C2's graph)."""
+    out = []
+    for a in range(problem.m):
+        moved = {i for i in range(problem.n) if problem.g[i][a].nterms}
+        out.append(tuple(sorted({j for c in cliques if moved & set(c) for j in c})))
+    return tuple(out)
+
+
+def sparse_policy(problem: Problem, policy: list[Poly], sparsity: Sparsity) -> list[Poly] | None:
+    """A linear policy ``u = -K x`` restricted to the cliques: ``u_a`` keeps the states of the cliques that hold a
+    state input ``a`` enters. None when nothing is dropped or the restricted gain does not stabilize the
+    linearization (then the dense policy is kept: the first evaluation is then dense in effect)."""
+    n = problem.n
+    out = []
+    changed = False
+    for a, ua in enumerate(policy):
+        allowed = np.zeros(n, dtype=bool)
+        allowed[list(sparsity.inputs[a])] = True
+        keep = ~((ua.exps > 0) & ~allowed[None, :]).any(axis=1)
+        changed |= not keep.all()
+        out.append(Poly(ua.names, ua.exps[keep], ua.coefs[keep]))
+    if not changed:
+        return None
+    A = linear_part(problem.closed_loop(out))
+    return out if np.linalg.eigvals(A).real.max() < 0 else None

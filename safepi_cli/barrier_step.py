@@ -177,8 +177,6 @@ class BarrierStep(StepContext):
             return cands
         Pl = solve_continuous_lyapunov(A.T, -np.eye(self.n))
         Pl = 0.5 * (Pl + Pl.T)
-        if self.B.sparsity is not None:
-            Pl = self.B.sparsity.restrict_quadratic(Pl)  # a dense guess would make every program dense
         W = Poly.zero(self.names)
         for i in range(self.n):
             for j in range(self.n):

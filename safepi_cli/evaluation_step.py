@@ -48,10 +48,6 @@ class EvaluationStep(StepContext):
         mults2: dict[str, str] = {}
         notes: list[str] = []
         localized = o.localize and not self.trivial
-        if localized and B.sparse():
-            # sigma_P h couples every clique of h with every clique of sigma_P: the program would be dense
-            localized = False
-            notes.append("C2 global: with correlative sparsity a multiplier of h would couple every clique")
         d2 = max(e2.degree(), 0)
         if localized and B.mdeg(d2, h.degree()) < 2:
             # sigma_P must vanish at the origin (at x = 0, C2 reads delta - sigma_P(0) h(0)): a constant
@@ -67,7 +63,7 @@ class EvaluationStep(StepContext):
         use_c3 = use_c3 and V_prev is not None and o.monotone != "off"
         if use_c3:
             e3 = AffinePoly.from_poly(V_prev) - V
-            if o.monotone == "local" and not self.trivial and B.mdeg(self.deg.value, h.degree()) >= 2 and not B.sparse():
+            if o.monotone == "local" and not self.trivial and B.mdeg(self.deg.value, h.degree()) >= 2:
                 sM = B.sos_mult(prog, B.mdeg(self.deg.value, h.degree()), "C3_sigma_M", vanish=True)
                 e3 = e3 - sM * h
                 mults3["sigma_M"] = "C3_sigma_M"

@@ -555,7 +555,7 @@ class SOSProgram:
             self._sos.append(_SOSConstraint(name, p, basis, None, np.zeros((0, 0))))
             return basis
         if self.sparsity is not None:
-            parts = _sparse_terms(p.exps[mask], basis, len(self.names))
+            parts = _sparse_terms(p.exps[mask], basis, len(self.names), self.sparsity.dense_degree)
             if len(parts) > 1:
                 return self._add_sos_terms(p, name, margin, parts)
         mons, A = gram_map(basis)
@@ -985,16 +985,22 @@ def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
     return out
 
 
-def _sparse_terms(support: np.ndarray, basis: np.ndarray, nvars: int) -> list[np.ndarray]:
+def _sparse_terms(support: np.ndarray, basis: np.ndarray, nvars: int, dense_degree: int = -1) -> list[np.ndarray]:
     """The bases of a correlatively sparse decomposition of a polynomial with this support and Newton basis.
 
-    The cliques are those of a chordal extension of the support's own sparsity graph; a monomial whose double
+    The cliques are those of a chordal extension of the sparsity graph of the support's monomials of degree above
+    ``2 dense_degree``; the basis monomials of degree at most ``dense_degree`` form one more (dense) term, which
+    represents every low-degree monomial whatever its states (:mod:`safepi_cli.sparsity`). A monomial whose double
     no single term can produce any more (not in the support, and no sum of two other monomials of one term) is
     forced to zero in every term and is dropped, as :func:`newton_basis` does for one term.
     """
     from .sparsity import chordal_cliques, split_basis, support_adjacency
 
-    parts = split_basis(basis, chordal_cliques(support_adjacency(support, nvars)))
+    support = np.asarray(support).reshape(-1, nvars)
+    high = support[support.sum(axis=1) > 2 * dense_degree]
+    if high.shape[0] == 0:
+        return [basis]
+    parts = split_basis(basis, chordal_cliques(support_adjacency(high, nvars)), dense_degree)
     if len(parts) <= 1:
         return parts
     supp = {tuple(r) for r in np.asarray(support).tolist()}

@@ -16,7 +16,18 @@ problem graph joins ``x_i`` and ``x_j`` when
 - ``x_j`` appears in ``f_i`` or ``g_ia`` (the dynamics of ``x_i`` depend on ``x_j``);
 - ``g_ia`` and ``g_ja`` are both nonzero for an input ``a`` (one input moves both), or for inputs coupled by R.
 
-This restriction is a (conservative) choice of the search space: it can make a program infeasible that the
+**Low degrees stay dense.** A multiplier of the barrier h (``sigma_P h`` in C2, ``Z h`` in C4) multiplies every
+clique of h with every clique of the multiplier, so with a single global h no condition that is localized to
+``{h >= 0}`` would stay sparse. Those products have low degree, though, and the expensive part of a condition is
+its top half-degree. So monomials of degree at most ``dense_degree`` (the largest degree whose dense basis holds
+at most :data:`DENSE_DEGREE_BLOCK` monomials, and below the top half-degree) are kept whatever their states: in
+the decision polynomials, and as ONE extra dense term of every decomposed condition (the basis monomials of
+degree <= dense_degree); the clique terms hold the basis monomials on each maximal clique of the graph of the
+condition's *high-degree* monomials (degree > 2 dense_degree). E.g. the Duffing chain at n = 10 (C2 of degree 6):
+one 65-block of the monomials of degree 1..2 and eight 19-blocks on triples of consecutive states, instead of
+one 285-block.
+
+These restrictions are a (conservative) choice of the search space: they can make a program infeasible that the
 dense one solves; the ``auto`` mode then falls back to the dense program (:func:`choose`).
 
 Chordal extension and maximal cliques: chompack's symbolic Cholesky factorization with an AMD ordering.
@@ -30,15 +41,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .poly import Poly, linear_part
-
 if TYPE_CHECKING:
+    from .poly import Poly
     from .spec import Problem
 
 #: ``options.sparsity``: auto (correlative when the dense block would exceed AUTO_ABOVE and the cliques help),
 #: dense (one Gram block per constraint, always), correlative (always, with the problem's cliques)
 MODES = ("auto", "dense", "correlative")
 AUTO_ABOVE = 80  # auto: correlative sparsity when the dense estimate of the largest Gram block exceeds this
+DENSE_DEGREE_BLOCK = 80  # the low-degree monomials stay dense up to the degree whose dense basis is at most this
 DENSE_FALLBACK_LIMIT = 120  # auto: a sparse step that fails is re-solved dense only up to this dense block size
 
 
@@ -70,13 +81,15 @@ def support_adjacency(exps: np.ndarray, nvars: int) -> np.ndarray:
     return (B.T @ B) > 0
 
 
-def supported(mons: np.ndarray, cliques: list[tuple[int, ...]] | tuple[tuple[int, ...], ...]) -> np.ndarray:
-    """Mask of the monomials whose variables all lie in one clique (the constant lies in every clique)."""
+def supported(mons: np.ndarray, cliques: list[tuple[int, ...]] | tuple[tuple[int, ...], ...],
+              dense_degree: int = -1) -> np.ndarray:
+    """Mask of the monomials whose variables all lie in one clique (the constant lies in every clique), or whose
+    degree is at most ``dense_degree``."""
     mons = np.asarray(mons)
     if mons.shape[0] == 0:
         return np.zeros(0, dtype=bool)
     used = mons > 0
-    out = np.zeros(mons.shape[0], dtype=bool)
+    out = mons.sum(axis=1) <= dense_degree
     for c in cliques:
         outside = np.ones(mons.shape[1], dtype=bool)
         outside[list(c)] = False
@@ -84,12 +97,20 @@ def supported(mons: np.ndarray, cliques: list[tuple[int, ...]] | tuple[tuple[int
     return out
 
 
-def split_basis(basis: np.ndarray, cliques: list[tuple[int, ...]] | tuple[tuple[int, ...], ...]) -> list[np.ndarray]:
-    """One basis per clique: the monomials of ``basis`` supported on it (empty ones dropped).
+def split_basis(basis: np.ndarray, cliques: list[tuple[int, ...]] | tuple[tuple[int, ...], ...],
+                dense_degree: int = -1) -> list[np.ndarray]:
+    """One basis per clique: the monomials of ``basis`` supported on it (empty ones dropped); with
+    ``dense_degree >= 0`` first one basis of all monomials of degree at most ``dense_degree``.
 
     A monomial in several cliques (the constant, a variable of a separator) is in each of their bases.
     """
     out = []
+    if dense_degree >= 0:
+        low = basis[basis.sum(axis=1) <= dense_degree]
+        if low.shape[0] == basis.shape[0]:
+            return [basis]
+        if low.shape[0]:
+            out.append(low)
     for c in cliques:
         part = basis[supported(basis, [c])]
         if part.shape[0]:
@@ -115,26 +136,17 @@ class Sparsity:
 
     cliques: tuple[tuple[int, ...], ...]
     inputs: tuple[tuple[int, ...], ...] = ()  # per input: the states of the cliques holding a state it enters
+    dense_degree: int = -1  # monomials up to this degree are kept whatever their states (see the module docstring)
     auto: bool = False
     dense_block: int = 0
     sparse_block: int = 0
 
     def supported(self, mons: np.ndarray, within: tuple[int, ...] | None = None) -> np.ndarray:
         """Monomials on one clique (``within``: on these states instead)."""
-        return supported(mons, self.cliques if within is None else (within,))
+        return supported(mons, self.cliques if within is None else (within,), self.dense_degree)
 
     def split(self, basis: np.ndarray) -> list[np.ndarray]:
-        return split_basis(basis, self.cliques)
-
-    def restrict_quadratic(self, P: np.ndarray) -> np.ndarray:
-        """A positive definite matrix with the cliques' pattern from P: P's entries on the pattern when that is
-        positive definite, else P's diagonal (for a guess ``x' P x`` of a quadratic Lyapunov function)."""
-        n = P.shape[0]
-        mask = np.zeros((n, n), dtype=bool)
-        for c in self.cliques:
-            mask[np.ix_(c, c)] = True
-        Pm = np.where(mask, P, 0.0)
-        return Pm if np.linalg.eigvalsh(Pm).min() > 0 else np.diag(np.diag(P))
+        return split_basis(basis, self.cliques, self.dense_degree)
 
     @property
     def dense_fallback(self) -> bool:
@@ -187,7 +199,7 @@ def sparse_block_estimate(problem: Problem, cliques: tuple[tuple[int, ...], ...]
 
     A condition's graph is estimated as the square of the clique graph (``dV/dx_i F_i`` joins the clique of
     ``x_i`` with the states ``F_i`` depends on); its largest chordal clique of ``s`` states has a half-degree
-    basis of ``comb(s + top / 2, s)`` monomials.
+    basis of ``comb(s + top / 2, s)`` monomials (the dense low-degree term is counted by :func:`choose`).
     """
     n = problem.n
     C = np.zeros((n, n), dtype=bool)
@@ -214,10 +226,12 @@ def choose(problem: Problem) -> Sparsity | None:
     if mode == "auto" and dense <= AUTO_ABOVE:
         return None
     cliques = tuple(chordal_cliques(problem_adjacency(problem)))
-    est = sparse_block_estimate(problem, cliques, top)
+    n = problem.n
+    dd = max((d for d in range(top // 2) if math.comb(n + d, d) <= DENSE_DEGREE_BLOCK), default=-1)
+    est = max(sparse_block_estimate(problem, cliques, top), math.comb(n + dd, dd) if dd >= 0 else 0)
     if mode == "auto" and (len(cliques) <= 1 or est >= dense):
         return None
-    return Sparsity(cliques, input_states(problem, cliques), auto=mode == "auto", dense_block=dense,
+    return Sparsity(cliques, input_states(problem, cliques), dd, auto=mode == "auto", dense_block=dense,
                     sparse_block=min(est, dense))
 
 
@@ -230,21 +244,3 @@ def input_states(problem: Problem, cliques: tuple[tuple[int, ...], ...]) -> tupl
         out.append(tuple(sorted({j for c in cliques if moved & set(c) for j in c})))
     return tuple(out)
 
-
-def sparse_policy(problem: Problem, policy: list[Poly], sparsity: Sparsity) -> list[Poly] | None:
-    """A linear policy ``u = -K x`` restricted to the cliques: ``u_a`` keeps the states of the cliques that hold a
-    state input ``a`` enters. None when nothing is dropped or the restricted gain does not stabilize the
-    linearization (then the dense policy is kept: the first evaluation is then dense in effect)."""
-    n = problem.n
-    out = []
-    changed = False
-    for a, ua in enumerate(policy):
-        allowed = np.zeros(n, dtype=bool)
-        allowed[list(sparsity.inputs[a])] = True
-        keep = ~((ua.exps > 0) & ~allowed[None, :]).any(axis=1)
-        changed |= not keep.all()
-        out.append(Poly(ua.names, ua.exps[keep], ua.coefs[keep]))
-    if not changed:
-        return None
-    A = linear_part(problem.closed_loop(out))
-    return out if np.linalg.eigvals(A).real.max() < 0 else None

@@ -93,14 +93,6 @@ class Synthesis(ImprovementStep, EvaluationStep, InitialPolicyStep):
         if u0 is None and mode != "auto":
             u0, source = lqr_policy(self.P), "lqr"
             self._notes.append("no initial_policy given: started from the LQR policy of the linearization")
-            if self.B.sparsity is not None:
-                from .sparsity import sparse_policy
-
-                us = sparse_policy(self.P, u0, self.B.sparsity)
-                if us is not None:
-                    u0 = us
-                    self._notes.append("correlative sparsity: the LQR gain restricted to the cliques of the inputs' "
-                                       "states (it still stabilizes the linearization)")
         if u0 is not None:
             failure = self._step0(u0)
             if failure is not None and (source == "lqr" or mode == "auto-if-needed") and _bounded(self.P):

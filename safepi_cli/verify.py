@@ -11,6 +11,10 @@ For every certificate the verifier
    for large blocks by a floating-point Cholesky with a proven rounding margin (tier ``rigorous``);
 3. proves every multiplier Gram matrix PSD the same way (multipliers are defined by their Gram).
 
+A condition stored as a sum of SOS terms (``terms``: correlative sparsity) is projected jointly — the least-norm
+correction of all blocks so that ``sum_k z_k' Q_k z_k = p`` — and every block is proven PSD on its own; a
+multi-term multiplier is the sum of its terms, each proven PSD.
+
 What is trusted: the stored problem data (its sha256 ties it to the YAML) and Python's integer
 arithmetic.  What is recomputed: everything else.
 """

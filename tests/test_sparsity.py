@@ -1,0 +1,164 @@
+"""Correlative sparsity: chordal cliques, multi-term SOS constraints and their exact verification (issue 11)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safepi_cli.expr import parse_poly
+from safepi_cli.poly import monomials_of_degree
+from safepi_cli.result import gram_to_json
+from safepi_cli.sos import SOSProgram
+from safepi_cli.sparsity import Sparsity, chordal_cliques, split_basis, support_adjacency, supported
+from safepi_cli.verify import _gram_json, prove_terms
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _adjacency(n: int, edges: list[tuple[int, int]]) -> np.ndarray:
+    A = np.eye(n, dtype=bool)
+    for a, b in edges:
+        A[a, b] = A[b, a] = True
+    return A
+
+
+def test_path_graph_cliques_are_consecutive_pairs() -> None:
+    assert chordal_cliques(_adjacency(6, [(i, i + 1) for i in range(5)])) == [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5)]
+
+
+def test_cycle_needs_chords() -> None:
+    # a 6-cycle is not chordal: a minimal triangulation adds n - 3 = 3 chords, giving n - 2 = 4 triangles
+    cl = chordal_cliques(_adjacency(6, [(i, (i + 1) % 6) for i in range(6)]))
+    assert len(cl) == 4 and all(len(c) == 3 for c in cl)
+    edges = {(a, b) for c in cl for a in c for b in c if a < b}
+    assert {(i, i + 1) for i in range(5)} | {(0, 5)} <= edges
+    assert len(edges) == 6 + 3
+
+
+def test_complete_and_empty_graphs() -> None:
+    assert chordal_cliques(np.ones((4, 4), dtype=bool)) == [(0, 1, 2, 3)]
+    assert chordal_cliques(np.eye(3, dtype=bool)) == [(0,), (1,), (2,)]
+
+
+def test_support_graph_and_clique_monomials() -> None:
+    names = ("a", "b", "c")
+    p = parse_poly("a**2*b + b*c + c**4", names)
+    assert support_adjacency(p.exps, 3).astype(int).tolist() == [[1, 1, 0], [1, 1, 1], [0, 1, 1]]
+    mons = monomials_of_degree(3, 0, 2)
+    mask = supported(mons, [(0, 1), (1, 2)])
+    # of the 10 monomials of degree <= 2 only a*c is on no clique
+    assert [m.tolist() for m in mons[~mask]] == [[1, 0, 1]]
+    parts = split_basis(mons, [(0, 1), (1, 2)])
+    assert [len(p) for p in parts] == [6, 6]  # 1, a, b, a^2, ab, b^2 and 1, b, c, b^2, bc, c^2
+
+
+def _chain(n: int) -> str:
+    """``sum_i x_i^4 + x_(i+1)^4 - 4 x_i x_(i+1) + 1``: each term >= -1 with equality at x = 1, so min = -(n-1)."""
+    return " + ".join(f"x{i}**4 + x{i + 1}**4 - 4*x{i}*x{i + 1} + 1" for i in range(1, n))
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_sparse_and_dense_agree_on_a_chain_minimum(sparse: bool) -> None:
+    n = 5
+    names = tuple(f"x{i}" for i in range(1, n + 1))
+    p = parse_poly(_chain(n), names)
+    cliques = tuple((i, i + 1) for i in range(n - 1))
+    prog = SOSProgram(names, sparsity=Sparsity(cliques) if sparse else None)
+    gamma = prog.new_scalar("gamma")
+    prog.add_sos(p - gamma, "s")
+    prog.minimize(-prog.linear(gamma, np.array([1.0])))
+    res = prog.solve()
+    assert res.ok
+    assert res.scalar(gamma) == pytest.approx(-(n - 1), abs=1e-5)
+    rec = res.grams["s"]
+    if sparse:
+        # one term per consecutive pair, each on 1, x_i, x_(i+1), x_i^2, x_i x_(i+1), x_(i+1)^2
+        assert [t.size for t in rec.terms] == [6] * (n - 1)
+        assert prog.gram_sizes() == [6] * (n - 1)
+    else:
+        assert not rec.terms and rec.size == 21  # comb(5 + 2, 2)
+    assert rec.residual < 1e-6
+
+
+def _sparse_certificate(n: int = 4) -> tuple[object, list[tuple[np.ndarray, np.ndarray]]]:
+    """A multi-term certificate of ``chain + (n - 1) + 1/64`` (strictly positive: every term has an interior)."""
+    names = tuple(f"x{i}" for i in range(1, n + 1))
+    p = parse_poly(_chain(n), names) + (n - 1 + 1 / 64)
+    prog = SOSProgram(names, sparsity=Sparsity(tuple((i, i + 1) for i in range(n - 1))))
+    prog.add_sos(p, "s", margin=1e-4)
+    res = prog.solve()
+    assert res.ok
+    return p.exact(), res.grams["s"].blocks()
+
+
+def test_multi_term_certificate_verifies_exactly_and_rejects_a_tampered_term() -> None:
+    p, blocks = _sparse_certificate()
+    assert len(blocks) == 3
+    proofs = prove_terms(p, blocks)
+    assert len(proofs) == 3 and all(t.tier == "exact" for t in proofs)
+    # the same polynomial, one term's Gram block shifted by -I: its projection is no longer PSD
+    bad = [(b, g - np.eye(g.shape[0]) if k == 1 else g) for k, (b, g) in enumerate(blocks)]
+    tiers = [t.tier for t in prove_terms(p, bad)]
+    assert tiers[1] == "failed"
+    # dropping x1^2 from the basis of the only term holding x1 leaves x1^4 unrepresentable
+    b0, g0 = blocks[0]
+    keep = [i for i, m in enumerate(b0.tolist()) if m != [2, 0, 0, 0]]
+    cut = [(b0[keep], g0[np.ix_(keep, keep)])] + blocks[1:]
+    out = prove_terms(p, cut)
+    assert out[0].tier == "failed" and "not a product" in out[0].detail
+    # the identity of another polynomial (negative at x = 1, so not SOS) is refuted with the same blocks
+    assert any(t.tier == "failed" for t in prove_terms(p - Fraction(1, 32), blocks))
+
+
+def test_multi_term_gram_json_round_trip() -> None:
+    p, blocks = _sparse_certificate()
+    from safepi_cli.sos import GramRecord
+
+    rec = GramRecord.of_terms("s", [GramRecord(f"s[{k}]", b, g) for k, (b, g) in enumerate(blocks)])
+    js = json.loads(json.dumps(gram_to_json(rec)))
+    assert "terms" in js and len(js["terms"]) == 3 and "basis" not in js
+    back = _gram_json(js, p.names, "here")
+    assert [b.tolist() for b, _ in back.blocks()] == [b.tolist() for b, _ in blocks]
+    assert all(t.tier == "exact" for t in prove_terms(p, back.blocks()))
+    # a single-term record keeps the old format
+    one = gram_to_json(GramRecord("s", blocks[0][0], blocks[0][1]))
+    assert set(one) >= {"basis", "gram"} and "terms" not in one
+
+
+def _duffing(n: int, mode: str) -> str:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from duffing import problem_yaml
+
+    return problem_yaml(n, mode).replace("max_iterations: 3", "max_iterations: 1")
+
+
+@pytest.mark.slow
+def test_sparse_and_dense_duffing_chain_agree(tmp_path: Path) -> None:
+    """n = 4: both modes certify, every block exactly; sparse blocks are smaller, and int V (sparse: V on the cliques,
+    C2 global) is an upper bound of the dense one within a few per cent."""
+    from safepi_cli.pipeline import solve
+    from safepi_cli.result import read_result
+    from safepi_cli.spec import load_problem
+    from safepi_cli.verify import verify_result
+
+    out = {}
+    for mode in ("dense", "correlative"):
+        path = tmp_path / f"{mode}.yaml"
+        path.write_text(_duffing(4, mode))
+        outcome = solve(load_problem(path), tmp_path)
+        data = read_result(outcome.path)
+        assert data["status"] == "certified", data["message"]
+        rep = verify_result(data, result_path=outcome.path)
+        assert rep.ok and {c.tier for c in rep.checks if c.id.startswith("C")} == {"exact"}
+        out[mode] = data
+    dense, sparse = out["dense"], out["correlative"]
+    assert sparse["timing"]["largest_block"] < dense["timing"]["largest_block"]
+    assert any("terms" in c["sos"] for c in sparse["iterates"][-1]["certificates"])
+    vd, vs = dense["iterates"][0]["objective"]["int_V"], sparse["iterates"][0]["objective"]["int_V"]
+    assert vs >= vd * (1 - 1e-3)
+    assert vs == pytest.approx(vd, rel=0.1)

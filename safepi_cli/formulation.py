@@ -124,7 +124,14 @@ class _Builder:
         return self.margin_scale * self.o.gram_margin * max(_scale(p), floor)
 
     def mdeg(self, rest_degree: int, h_degree: int) -> int:
+        """Degree of the multiplier of a polynomial of degree ``h_degree`` in a condition of degree ``rest_degree``.
+
+        With sparsity at most ``2 dense_degree - h_degree``: a multiplier of h couples every clique of h with every
+        other, which only the dense low-degree term can represent.
+        """
         d = _even_floor(rest_degree - h_degree)
+        if self.sparse() and self.sparsity.dense_degree >= 0:
+            d = min(d, max(_even_floor(2 * self.sparsity.dense_degree - h_degree), 0))
         return min(d, self.mult_deg) if self.mult_deg is not None else d
 
     def solve(self, prog: SOSProgram) -> SOSResult:

@@ -142,8 +142,11 @@ class Sparsity:
     sparse_block: int = 0
 
     def supported(self, mons: np.ndarray, within: tuple[int, ...] | None = None) -> np.ndarray:
-        """Monomials on one clique (``within``: on these states instead)."""
-        return supported(mons, self.cliques if within is None else (within,), self.dense_degree)
+        """Monomials on one clique or of degree at most ``dense_degree``; ``within``: an input's polynomial, on
+        these states above degree 1 (its linear part stays dense: its products with dV/dx are of high degree)."""
+        if within is not None:
+            return supported(mons, (within,), min(self.dense_degree, 1))
+        return supported(mons, self.cliques, self.dense_degree)
 
     def split(self, basis: np.ndarray) -> list[np.ndarray]:
         return split_basis(basis, self.cliques, self.dense_degree)

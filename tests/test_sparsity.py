@@ -85,6 +85,27 @@ def test_sparse_and_dense_agree_on_a_chain_minimum(sparse: bool) -> None:
     assert rec.residual < 1e-6
 
 
+def test_low_degree_dense_term_carries_a_cross_clique_coupling() -> None:
+    # with dense_degree = 1 every monomial of degree <= 2 (x_i x_(i+1), and x1 x5 from (x1 - x5)^2, which would close
+    # the path into a cycle) is left to one dense term on 1, x1..x5; the high-degree monomials x_i^4 have no edges, so
+    # the clique terms are one per state, on 1, x_i, x_i^2. The minimum stays -(n - 1) at x = 1.
+    n = 5
+    names = tuple(f"x{i}" for i in range(1, n + 1))
+    p = parse_poly(_chain(n) + " + (x1 - x5)**2", names)
+    prog = SOSProgram(names, sparsity=Sparsity(tuple((i, i + 1) for i in range(n - 1)), dense_degree=1))
+    gamma = prog.new_scalar("gamma")
+    prog.add_sos(p - gamma, "s")
+    prog.minimize(-prog.linear(gamma, np.array([1.0])))
+    res = prog.solve()
+    assert res.ok
+    assert res.scalar(gamma) == pytest.approx(-(n - 1), abs=1e-5)
+    assert prog.gram_sizes() == [6] + [3] * n
+    terms = res.grams["s"].terms
+    assert terms[0].basis.sum(axis=1).max() == 1 and terms[0].size == n + 1
+    assert all(sorted(t.basis.sum(axis=1).tolist()) == [0, 1, 2] and (t.basis > 0).any(axis=0).sum() == 1
+               for t in terms[1:])
+
+
 def _sparse_certificate(n: int = 4) -> tuple[object, list[tuple[np.ndarray, np.ndarray]]]:
     """A multi-term certificate of ``chain + (n - 1) + 1/64`` (strictly positive: every term has an interior)."""
     names = tuple(f"x{i}" for i in range(1, n + 1))

@@ -100,7 +100,7 @@ def run_case(n: int, mode: str, out: Path, verify: bool) -> dict:
     t = data.get("timing", {})
     iterates = data.get("iterates", [])
     row.update(status=data.get("status"), iterations=len(iterates), solver=float(t.get("solve", 0.0)),
-               largest=t.get("largest_block"), int_V=(iterates[-1].get("int_V") if iterates else None),
+               largest=t.get("largest_block"), int_V=((iterates[-1].get("objective") or {}).get("int_V") if iterates else None),
                notes=[x for it in iterates for x in it.get("notes", []) if "sparse" in x])
     if verify:
         v, row["verify_wall"], _ = measured([str(ROOT / ".venv/bin/safepi"), "verify", str(res), "--json"])

@@ -23,7 +23,9 @@ its top half-degree. So monomials of degree at most ``dense_degree`` (the larges
 at most :data:`DENSE_DEGREE_BLOCK` monomials, and below the top half-degree) are kept whatever their states: in
 the decision polynomials, and as ONE extra dense term of every decomposed condition (the basis monomials of
 degree <= dense_degree); the clique terms hold the basis monomials on each maximal clique of the graph of the
-condition's *high-degree* monomials (degree > 2 dense_degree). E.g. the Duffing chain at n = 10 (C2 of degree 6):
+condition's *high-degree* monomials (degree > 2 dense_degree). For that to stay sparse the multiplier of a
+polynomial g has degree at most ``2 dense_degree - deg g`` (:meth:`safepi_cli.formulation._Builder.mdeg`), and an
+input's polynomial (u_safe) is dense only in its linear part (its products with ``dV/dx`` are of high degree). E.g. the Duffing chain at n = 10 (C2 of degree 6):
 one 65-block of the monomials of degree 1..2 and eight 19-blocks on triples of consecutive states, instead of
 one 285-block.
 

@@ -183,3 +183,24 @@ def test_sparse_and_dense_duffing_chain_agree(tmp_path: Path) -> None:
     vd, vs = dense["iterates"][0]["objective"]["int_V"], sparse["iterates"][0]["objective"]["int_V"]
     assert vs >= vd * (1 - 1e-3)
     assert vs == pytest.approx(vd, rel=0.1)
+
+
+def test_auto_leaves_the_corpus_dense_and_decomposes_the_duffing_chain(tmp_path: Path) -> None:
+    from safepi_cli.precheck import largest_gram_block
+    from safepi_cli.sparsity import choose
+    from safepi_cli.spec import load_problem
+
+    for path in sorted((ROOT / "problems").glob("*.yaml")):
+        assert choose(load_problem(path)) is None, path.name  # every corpus program keeps its one dense block
+    path = tmp_path / "d6.yaml"
+    path.write_text(_duffing(6, "auto"))
+    P = load_problem(path)
+    assert largest_gram_block(P)[0] == 84  # comb(6 + 3, 3): C2 of degree 6
+    sp = choose(P)
+    # the chain's graph is the path x1 - x2 - ... - x6; monomials of degree <= 2 stay dense (comb(8, 2) = 28 <= 80)
+    assert sp is not None and sp.cliques == tuple((i, i + 1) for i in range(5)) and sp.dense_degree == 2
+    assert sp.inputs == ((0, 1, 2), (2, 3, 4), (4, 5))  # u_i enters x_2i: the cliques holding it
+    assert sp.dense_block == 84 and sp.sparse_block == 28
+    dense = tmp_path / "dense.yaml"
+    dense.write_text(_duffing(6, "dense"))
+    assert choose(load_problem(dense)) is None

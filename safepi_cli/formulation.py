@@ -104,7 +104,10 @@ class _Builder:
         that solves with margins on its Newton bases does not pay for it.
         """
         sparsity = None if self.dense else self.sparsity
-        return SOSProgram(self.names, margin_metric=self.P.state_scale, reduce=self.reduce, sparsity=sparsity)
+        # a sparse program's terms hold many monomials that the identity forces to zero (a monomial of a clique
+        # term whose square only other terms could produce): its small blocks pay little for the reduction
+        reduce = self.reduce or (sparsity is not None and FACIAL_REDUCTION)
+        return SOSProgram(self.names, margin_metric=self.P.state_scale, reduce=reduce, sparsity=sparsity)
 
     def sparse(self) -> bool:
         """Whether the programs built now are correlatively sparse."""
@@ -344,10 +347,12 @@ def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
 
     def margin_free(self: StepContext, first: _Step, args: Any, kwargs: Any) -> _Step:
         # first the reduced program with margins (on a face with interior they are harmless), then without
-        self.B.stats["retries"] = self.B.stats.get("retries", 0) + 2
-        st = attempt(self, MARGIN_SCALES[0], args, kwargs, reduce=True)
-        if st.ok and (st.result is None or _sound(st.result)):
-            return st
+        if not (self.B.sparse() and FACIAL_REDUCTION):  # a sparse program's first attempt was this one already
+            self.B.stats["retries"] = self.B.stats.get("retries", 0) + 1
+            st = attempt(self, MARGIN_SCALES[0], args, kwargs, reduce=True)
+            if st.ok and (st.result is None or _sound(st.result)):
+                return st
+        self.B.stats["retries"] = self.B.stats.get("retries", 0) + 1
         st = attempt(self, 0.0, args, kwargs, reduce=True)
         if st.ok and (st.result is None or _sound(st.result, strict=False, every_block=True)):
             return st

@@ -4,7 +4,8 @@ This module knows nothing of control.  A polynomial whose coefficients are affin
 in decision variables is an :class:`AffinePoly` (a constant vector plus one sparse
 matrix per decision block).  ``p is SOS`` becomes ONE PSD Gram block ``Q`` on a
 Newton-polytope-pruned monomial basis ``m`` and ONE vectorized sparse equality
-``A vec(Q) = coef(p)``.  The program is assembled into one sparse conic problem and handed
+``A vec(Q) = coef(p)`` (with correlative sparsity, :mod:`safepi_cli.sparsity`: one block ``Q_k`` per term and
+ONE equality ``sum_k A_k vec(Q_k) = coef(p)``).  The program is assembled into one sparse conic problem and handed
 to Clarabel directly (cvxpy's canonicalization cost ~40 ms per program, more than the solve on
 small SOS programs); SCS and MOSEK go through cvxpy, imported lazily.
 """
@@ -457,9 +458,10 @@ class SOSProgram:
         Forced zeros and diagonal facial reduction before solving (:mod:`safepi_cli.facial`); default
         :data:`REDUCE_BY_DEFAULT`. Margins apply to the reduced Gram bases.
     sparsity : Sparsity, optional
-        Correlative sparsity (:mod:`safepi_cli.sparsity`): decision polynomials on the cliques' monomials, SOS
-        multipliers one term per clique, every SOS constraint one term per clique of its own chordal graph.
-        None: one dense Gram block per constraint.
+        Correlative sparsity (:mod:`safepi_cli.sparsity`): decision polynomials on the cliques' monomials (all
+        monomials up to ``dense_degree``), SOS multipliers one term per clique, every SOS constraint one term per
+        clique of the chordal graph of its high-degree monomials plus one dense low-degree term. None: one dense
+        Gram block per constraint.
     """
 
     def __init__(self, names: tuple[str, ...] | list[str], margin_metric: tuple[float, ...] | None = None,

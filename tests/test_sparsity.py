@@ -204,3 +204,34 @@ def test_auto_leaves_the_corpus_dense_and_decomposes_the_duffing_chain(tmp_path:
     dense = tmp_path / "dense.yaml"
     dense.write_text(_duffing(6, "dense"))
     assert choose(load_problem(dense)) is None
+
+
+def test_auto_falls_back_to_dense_when_the_sparse_step_is_infeasible(tmp_path: Path) -> None:
+    """A step whose sparse program is infeasible is re-solved dense (auto mode), and the next iterate says so."""
+    from safepi_cli.formulation import StepContext, _Step, robust
+    from safepi_cli.spec import load_problem
+
+    path = tmp_path / "d6.yaml"
+    path.write_text(_duffing(6, "auto"))
+    ctx = StepContext(load_problem(path))
+    assert ctx.B.sparse() and ctx.B.sparsity.dense_fallback
+    seen = []
+
+    class Steps:
+        B = ctx.B
+
+        @robust
+        def step(self) -> _Step:
+            sparse = self.B.program().sparsity is not None
+            seen.append(sparse)
+            return _Step(False, "infeasible", cause="infeasible") if sparse else _Step(True, "optimal", values={})
+
+    st = Steps().step()
+    assert st.ok and seen[0] and not seen[-1]
+    notes = ctx.B.take_notes()
+    assert any("solved dense instead" in n for n in notes)
+    # correlative: no fallback, the failure stands
+    path.write_text(_duffing(6, "correlative"))
+    ctx = StepContext(load_problem(path))
+    Steps.B = ctx.B
+    assert not Steps().step().ok

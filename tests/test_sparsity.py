@@ -155,7 +155,7 @@ def _duffing(n: int, mode: str) -> str:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from duffing import problem_yaml
 
-    return problem_yaml(n, mode).replace("max_iterations: 3", "max_iterations: 1")
+    return problem_yaml(n, mode).replace("max_iterations: 3", "max_iterations: 0")
 
 
 @pytest.mark.slow

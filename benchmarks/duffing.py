@@ -27,12 +27,11 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-EXTRA = ""  # more options, e.g. ", localize: false"
 DEFAULT_CASES = "4:dense,4:correlative,6:correlative,8:correlative,10:correlative"
 
 
-def problem_yaml(n: int, mode: str, extra: str = "") -> str:
-    """The Duffing chain with n states (n even) and ``options.sparsity: mode`` (``extra``: more options)."""
+def problem_yaml(n: int, mode: str) -> str:
+    """The Duffing chain with n states (n even) and ``options.sparsity: mode``."""
     if n % 2 or n < 2:
         raise ValueError("n must be even and at least 2")
     states = [f"x{i}" for i in range(1, n + 1)]
@@ -58,7 +57,7 @@ def problem_yaml(n: int, mode: str, extra: str = "") -> str:
         f"  - {ball}",
         f"domain: {json.dumps([[-1, 1]] * n)}",
         "degrees: {value: 4, barrier: 2, safe_input: 3}",
-        f"options: {{max_iterations: 3, sparsity: {mode}, max_gram_size: 400{extra}}}",
+        f"options: {{max_iterations: 3, sparsity: {mode}, max_gram_size: 400}}",
         "",
     ])
 
@@ -89,7 +88,7 @@ def run_case(n: int, mode: str, out: Path, verify: bool) -> dict:
     """Solve (and verify) one case in child processes; the numbers of its result file."""
     out.mkdir(parents=True, exist_ok=True)
     yml = out / f"duffing{n}_{mode}.yaml"
-    yml.write_text(problem_yaml(n, mode, EXTRA))
+    yml.write_text(problem_yaml(n, mode))
     proc, wall, rss = measured([str(ROOT / ".venv/bin/safepi"), "solve", str(yml), "--out", str(out)])
     row = {"n": n, "mode": mode, "exit": proc.returncode, "wall": wall, "rss_gb": rss / 2**20}
     res = out / f"duffing{n}_{mode}" / "result.json"

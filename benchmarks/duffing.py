@@ -14,6 +14,19 @@ and the tiers of `safepi verify` (every block exact?) when asked.
 
 The dense programs grow like comb(n + 3, 3)^2 in memory: n = 8 dense needs > 10 GB and > 450 s per solve,
 so it is not in the default cases.
+
+Measured 2026-12-15 in one run (2 cores shared with other jobs, load 5-9), ``--verify``:
+
+    n  mode         status     iters  wall s  solver  block  RSS GB  int V   verify
+    6  dense        certified  1      384.4   61%     83     0.91    168.09  exact
+    6  correlative  certified  1      121.9   58%     28     0.35    176.52  exact
+    8  correlative  certified  1      347.1   73%     45     0.42    942.57  exact
+    10 correlative  iterate 0 certified and verified exactly after 154 s (blocks 66, 65, 25, 9...), peak
+                    RSS 0.29 GB; the run was still in iteration 1 (failing C3 attempts) after 40 min
+
+n = 6: correlative / dense wall 0.32; iterate 0 alone (barrier + first evaluation) 4.4 s against 58.7 s (0.075);
+the first evaluation's solve 0.31 s against 55.5 s. The rest of both walls is iteration 1, whose candidates fail
+(numerical errors with C3, each followed by an SCS retry) and do not improve int V.
 """
 
 from __future__ import annotations

@@ -98,6 +98,7 @@ class EvaluationStep(StepContext):
             where = ("on {h >= 0, h_prev >= 0}" if "sigma_N" in mults3 else "on {h >= 0}" if mults3
                      else "everywhere")
             recs.append(B.record("C3", "C3", f"V <= V_prev {where}", res, "C3", mults3, {}))
+        notes = B.take_notes() + notes  # sparsity and dense fallbacks since the last iterate
         return _Step(True, res.status, recs, {"V": Vp, "delta": dval, "notes": notes}, res)
 
     def evaluate_monotone(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool,

@@ -363,11 +363,8 @@ def test_qp_and_closed_form_agree_without_bounds() -> None:
     np.testing.assert_allclose(Uq, Us, atol=1e-7)
 
 
-def test_bounded_filter_with_coupled_R_runs_and_keeps_the_set() -> None:
-    """x' = x + u (2 inputs, G = I), R = [[2, 1], [1, 2]], |u_j| <= 1, h = 1 - |x|^2, Z = 1: the filter's
-    constraint -2 x'(x + u) + h >= 0 holds at u = -x, which is admissible on S (|x_j| <= 1), so the QP is feasible
-    on S.  The nominal u = x / 2 leaves S (x' = 1.5 x); behind the filter it keeps h >= 0 and |u_j| <= 1, with the
-    QP binding on the way (a coupled R raised an error before the QP)."""
+def _coupled_two_input_sim(horizon: float, steps: int, initial_states: list[list[float]]) -> dict:
+    """x' = x + u (G = I), R = R_COUPLED, |u_j| <= 1, h = 1 - |x|^2, Z = 1, policy -x, nominal x / 2: simulated."""
     names, inputs = ("x1", "x2"), ("u1", "u2")
     one, zero = const(names, 1.0), Poly.zero(names)
     f = [Poly(names, [[1, 0]], [1.0]), Poly(names, [[0, 1]], [1.0])]
@@ -375,11 +372,19 @@ def test_bounded_filter_with_coupled_R_runs_and_keeps_the_set() -> None:
     data = make_result(names, inputs, f, [[one, zero], [zero, one]], quad(names, np.eye(2)), R_COUPLED,
                        [Poly(names, [[1, 0]], [-1.0]), Poly(names, [[0, 1]], [-1.0])], h, quad(names, np.eye(2)),
                        domain=[[-1.0, 1.0], [-1.0, 1.0]],
-                       simulate={"horizon": 3.0, "steps": 150, "initial_states": [[0.5, 0.2], [-0.3, 0.6]],
+                       simulate={"horizon": horizon, "steps": steps, "initial_states": initial_states,
                                  "nominal": {"u1": "0.5*x1", "u2": "0.5*x2"}})
     data["iterates"][0]["Z"] = poly_to_json(Poly.constant(names, 1.0))
     data["problem"]["input_bounds"] = {"u1": [-1.0, 1.0], "u2": [-1.0, 1.0]}
-    sim = simulate_result(data, optimum=False, unconstrained=False)
+    return simulate_result(data, optimum=False, unconstrained=False)
+
+
+def test_bounded_filter_with_coupled_R_runs_and_keeps_the_set() -> None:
+    """x' = x + u (2 inputs, G = I), R = [[2, 1], [1, 2]], |u_j| <= 1, h = 1 - |x|^2, Z = 1: the filter's
+    constraint -2 x'(x + u) + h >= 0 holds at u = -x, which is admissible on S (|x_j| <= 1), so the QP is feasible
+    on S.  The nominal u = x / 2 leaves S (x' = 1.5 x); behind the filter it keeps h >= 0 and |u_j| <= 1, with the
+    QP binding on the way (a coupled R raised an error before the QP)."""
+    sim = _coupled_two_input_sim(3.0, 150, [[0.5, 0.2], [-0.3, 0.6]])
     runs = [r for r in sim["runs"] if r["controller"] == "nominal_cbf"]
     raw = [r for r in sim["runs"] if r["controller"] == "nominal"]
     assert len(runs) == len(raw) == 2 and all(r["h_min"] < -0.5 for r in raw)
@@ -415,18 +420,7 @@ def test_clarabel_failure_inside_the_closed_loop_is_recorded_not_raised(monkeypa
     assert ok and np.array_equal(u, [1.0, -5.0]) and qp.failed == 1 and "MaxIterations" in qp.last_failure
     u, ok = qp.applied(-7.0, np.array([1.0, 1.0]), np.array([3.0, -7.0]))
     assert not ok and qp.failed == 2  # max b u = 6 < 7: infeasible, decided without the solver
-    names, inputs = ("x1", "x2"), ("u1", "u2")
-    one, zero = const(names, 1.0), Poly.zero(names)
-    f = [Poly(names, [[1, 0]], [1.0]), Poly(names, [[0, 1]], [1.0])]
-    h = Poly(names, [[0, 0], [2, 0], [0, 2]], [1.0, -1.0, -1.0])
-    data = make_result(names, inputs, f, [[one, zero], [zero, one]], quad(names, np.eye(2)), R_COUPLED,
-                       [Poly(names, [[1, 0]], [-1.0]), Poly(names, [[0, 1]], [-1.0])], h, quad(names, np.eye(2)),
-                       domain=[[-1.0, 1.0], [-1.0, 1.0]],
-                       simulate={"horizon": 1.0, "steps": 50, "initial_states": [[0.5, 0.2]],
-                                 "nominal": {"u1": "0.5*x1", "u2": "0.5*x2"}})
-    data["iterates"][0]["Z"] = poly_to_json(Poly.constant(names, 1.0))
-    data["problem"]["input_bounds"] = {"u1": [-1.0, 1.0], "u2": [-1.0, 1.0]}
-    sim = simulate_result(data, optimum=False, unconstrained=False)
+    sim = _coupled_two_input_sim(1.0, 50, [[0.5, 0.2]])
     runs = [r for r in sim["runs"] if r["controller"] == "nominal_cbf"]
     assert len(runs) == 1 and runs[0]["outcome"] == "solver_failed" and runs[0]["J"] is None
     assert "QP solver failed" in runs[0]["message"] and "MaxIterations" in runs[0]["message"]

@@ -11,7 +11,7 @@ applied, as ``safepi batch`` does). Columns:
 ``wall``        the in-process solve (synthesis, exact verification of every iterate, result writes);
 ``clarabel``    time inside Clarabel: its setup (``DefaultSolver(...)``) plus its ``solve()``, summed;
 ``ratio``       wall / clarabel (the issue-11 target: <= 4 on example1, <= 5 everywhere);
-``scs``         time in the SCS fallback (``sos._cvxpy_solve``), not part of ``clarabel``;
+``scs``         time in the SCS fallback (``sos._scs_solve``; ``_cvxpy_solve`` before issue 11), not part of ``clarabel``;
 ``ratio-scs``   (wall - scs) / clarabel: the overhead of the Clarabel path alone;
 ``ms/prog``     per SOS program, milliseconds outside Clarabel and SCS: its formulation plus its solve call
                 (assembly, reduction, Gram records) minus the solvers' time;
@@ -39,6 +39,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"name": "warmup", "states": ["x"], "inputs": ["u"], "dynamics": {"x": "-x + x**2 + u"},
@@ -85,16 +86,20 @@ def child(root: str, path: str, profile: str, no_cache: bool, repeat: int, keep:
             return getattr(self._s, name)
 
     clarabel.DefaultSolver = Timed
-    cvx = sos._cvxpy_solve
 
-    def timed_cvx(*args: object, **kw: object) -> object:
-        t = time.perf_counter()
-        try:
-            return cvx(*args, **kw)
-        finally:
-            acc["scs"] += time.perf_counter() - t
+    def timed(fallback: Any) -> Any:
+        def run(*args: object, **kw: object) -> object:
+            t = time.perf_counter()
+            try:
+                return fallback(*args, **kw)
+            finally:
+                acc["scs"] += time.perf_counter() - t
+        return run
 
-    sos._cvxpy_solve = timed_cvx
+    # the fallbacks: SCS through its own API, and cvxpy (MOSEK; SCS in checkouts before issue 11)
+    for name in ("_scs_solve", "_cvxpy_solve"):
+        if hasattr(sos, name):
+            setattr(sos, name, timed(getattr(sos, name)))
     prog_solve = sos.SOSProgram.solve
 
     def timed_solve(self: object, *args: object, **kw: object) -> object:

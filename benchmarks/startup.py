@@ -10,7 +10,7 @@ Rows (medians over ``--repeat`` fresh processes):
   scipy.linalg, clarabel, scs, casadi, flint, yaml);
 - ``import cvxpy``: what the SCS fallback (through cvxpy before issue 11) added to a process;
 - ``first Clarabel solve, cold`` / ``after warm_lapack()``: Clarabel takes BLAS/LAPACK from SciPy and imports
-  ``scipy.linalg`` inside its first PSD solve; :func:`safepi_cli.sos.warm_lapack` imports it before;
+  ``scipy.linalg`` inside its first PSD solve; :func:`safepi_cli.backends.warm_lapack` imports it before;
 - ``batch task, no preload`` / ``preloaded``: one isolated task (imports + a tiny SOS solve) forked from the
   forkserver without / with :mod:`safepi_cli.preload`, measured inside the child.
 """
@@ -99,7 +99,7 @@ def main() -> int:
                  med(wall([py, "-c", "import numpy, scipy.sparse, cvxpy"]) for _ in range(r))
                  - med(wall([py, "-c", "import numpy, scipy.sparse"]) for _ in range(r))))
     cold = med(reported(TINY.format(warm=""))[0] for _ in range(r))
-    warm = [reported(TINY.format(warm="from safepi_cli.sos import warm_lapack; warm_lapack()")) for _ in range(r)]
+    warm = [reported(TINY.format(warm="from safepi_cli.backends import warm_lapack; warm_lapack()")) for _ in range(r)]
     rows.append(("first Clarabel solve, cold", cold))
     rows.append(("first Clarabel solve, after warm_lapack()", med(w[0] for w in warm)))
     rows.append(("  (warm_lapack() itself: the scipy.linalg import)", med(w[1] for w in warm)))

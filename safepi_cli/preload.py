@@ -4,7 +4,7 @@ Every task is forked from that server, so a task starts with these modules in me
 itself (the library imports them lazily, inside the functions that need them, so that ``safepi --help`` stays
 fast). Measured by ``benchmarks/startup.py``: about 1.5 s of imports per process on a quiet machine, most of it
 ``scipy.stats`` (the Sobol sampler of the prechecks and the safe-set measure), ``scipy.optimize`` and
-``scipy.linalg`` (whose LAPACK Clarabel's PSD cones call: see :func:`safepi_cli.sos.warm_lapack`).
+``scipy.linalg`` (whose LAPACK Clarabel's PSD cones call: see :func:`safepi_cli.backends.warm_lapack`).
 """
 
 from __future__ import annotations
@@ -17,6 +17,6 @@ import scs  # noqa: F401
 import yaml  # noqa: F401
 from scipy.stats import qmc  # noqa: F401
 
-from .sos import warm_lapack
+from .backends import warm_lapack
 
 warm_lapack()

@@ -8,8 +8,9 @@ import sys
 import numpy as np
 import pytest
 
+from safepi_cli.backends import _scs_rows
 from safepi_cli.expr import parse_poly
-from safepi_cli.sos import AffinePoly, SOSProgram, _scs_rows
+from safepi_cli.sos import AffinePoly, SOSProgram
 
 SCS_TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000}
 

@@ -15,18 +15,18 @@ and the tiers of `safepi verify` (every block exact?) when asked.
 The dense programs grow like comb(n + 3, 3)^2 in memory: n = 8 dense needs > 10 GB and > 450 s per solve,
 so it is not in the default cases.
 
-Measured 2026-12-15 in one run (2 cores shared with other jobs, load 5-9), ``--verify``:
+Measured 2026-12-15 on main after the issue-11 merges (SCS retried only after a Clarabel crash), n = 6 in one run,
+n = 8 and n = 10 in two runs side by side (2 cores), ``--verify`` for n = 8, 10:
 
-    n  mode         status     iters  wall s  solver  block  RSS GB  int V   verify
-    6  dense        certified  1      384.4   61%     83     0.91    168.09  exact
-    6  correlative  certified  1      121.9   58%     28     0.35    176.52  exact
-    8  correlative  certified  1      347.1   73%     45     0.42    942.57  exact
-    10 correlative  iterate 0 certified and verified exactly after 154 s (blocks 66, 65, 25, 9...), peak
-                    RSS 0.29 GB; the run was still in iteration 1 (failing C3 attempts) after 40 min
+    n  mode         status     iters  wall s  solver  block  RSS GB  int V    verify
+    6  correlative  certified  1      32.0    58%     28     0.34    176.515
+    6  dense        certified  1      148.2   61%     83     1.36    168.091
+    8  correlative  certified  1      177.3   76%     45     0.47    942.572  ok, every block exact
+    10 correlative  certified  2      433.1   84%     66     1.28    4716.06  ok, every block exact
 
-n = 6: correlative / dense wall 0.32; iterate 0 alone (barrier + first evaluation) 4.4 s against 58.7 s (0.075);
-the first evaluation's solve 0.31 s against 55.5 s. The rest of both walls is iteration 1, whose candidates fail
-(numerical errors with C3, each followed by an SCS retry) and do not improve int V.
+n = 6: correlative / dense wall 0.216. Before the SCS-retry change the same pair took 121.9 / 384.4 s (0.32): the
+C3 failures of iteration 1 were each followed by a 20,000-iteration SCS retry, and n = 10 had not finished
+iteration 1 after 40 min.
 """
 
 from __future__ import annotations

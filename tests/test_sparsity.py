@@ -62,19 +62,25 @@ def _chain(n: int) -> str:
     return " + ".join(f"x{i}**4 + x{i + 1}**4 - 4*x{i}*x{i + 1} + 1" for i in range(1, n))
 
 
+def _lower_bound(p, names: tuple[str, ...], sparsity: Sparsity | None, expected: float) -> tuple[SOSProgram, object]:
+    """max gamma with p - gamma SOS (condition "s"), asserted equal to the known minimum ``expected``."""
+    prog = SOSProgram(names, sparsity=sparsity)
+    gamma = prog.new_scalar("gamma")
+    prog.add_sos(p - gamma, "s")
+    prog.minimize(-prog.linear(gamma, np.array([1.0])))
+    res = prog.solve()
+    assert res.ok
+    assert res.scalar(gamma) == pytest.approx(expected, abs=1e-5)
+    return prog, res
+
+
 @pytest.mark.parametrize("sparse", [False, True])
 def test_sparse_and_dense_agree_on_a_chain_minimum(sparse: bool) -> None:
     n = 5
     names = tuple(f"x{i}" for i in range(1, n + 1))
     p = parse_poly(_chain(n), names)
     cliques = tuple((i, i + 1) for i in range(n - 1))
-    prog = SOSProgram(names, sparsity=Sparsity(cliques) if sparse else None)
-    gamma = prog.new_scalar("gamma")
-    prog.add_sos(p - gamma, "s")
-    prog.minimize(-prog.linear(gamma, np.array([1.0])))
-    res = prog.solve()
-    assert res.ok
-    assert res.scalar(gamma) == pytest.approx(-(n - 1), abs=1e-5)
+    prog, res = _lower_bound(p, names, Sparsity(cliques) if sparse else None, -(n - 1))
     rec = res.grams["s"]
     if sparse:
         # one term per consecutive pair, each on 1, x_i, x_(i+1), x_i^2, x_i x_(i+1), x_(i+1)^2
@@ -92,13 +98,7 @@ def test_low_degree_dense_term_carries_a_cross_clique_coupling() -> None:
     n = 5
     names = tuple(f"x{i}" for i in range(1, n + 1))
     p = parse_poly(_chain(n) + " + (x1 - x5)**2", names)
-    prog = SOSProgram(names, sparsity=Sparsity(tuple((i, i + 1) for i in range(n - 1)), dense_degree=1))
-    gamma = prog.new_scalar("gamma")
-    prog.add_sos(p - gamma, "s")
-    prog.minimize(-prog.linear(gamma, np.array([1.0])))
-    res = prog.solve()
-    assert res.ok
-    assert res.scalar(gamma) == pytest.approx(-(n - 1), abs=1e-5)
+    prog, res = _lower_bound(p, names, Sparsity(tuple((i, i + 1) for i in range(n - 1)), dense_degree=1), -(n - 1))
     assert prog.gram_sizes() == [6] + [3] * n
     terms = res.grams["s"].terms
     assert terms[0].basis.sum(axis=1).max() == 1 and terms[0].size == n + 1

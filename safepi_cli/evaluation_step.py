@@ -103,9 +103,14 @@ class EvaluationStep(StepContext):
 
     def evaluate_monotone(self, u: list[Poly], h: Poly, V_prev: Poly | None, allow_delta: bool,
                           h_prev: Poly | None = None) -> _Step:
-        """E(u, h) with C3; when C3 makes it fail, without C3 (and say so)."""
-        st = self.evaluate(u, h, V_prev, allow_delta, h_prev=h_prev)
-        if st.ok or V_prev is None or self.o.monotone == "off":
+        """E(u, h) with C3; when C3 makes it fail, without C3 (and say so).
+
+        With ``sparsity: auto`` a failed C3-constrained sparse program is not re-solved dense: the evaluation
+        without C3 comes next (a dense re-solve per candidate made auto slower than dense on the Duffing chain).
+        """
+        droppable = V_prev is not None and self.o.monotone != "off"
+        st = self.evaluate(u, h, V_prev, allow_delta, h_prev=h_prev, dense_fallback=not droppable)
+        if st.ok or not droppable:
             return st
         st2 = self.evaluate(u, h, V_prev, allow_delta, use_c3=False)
         if st2.ok:

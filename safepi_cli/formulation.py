@@ -404,10 +404,12 @@ def robust(step: Callable[..., _Step]) -> Callable[..., _Step]:
         return margin_free(self, first, args, kwargs)
 
     @functools.wraps(step)
-    def wrapper(self: StepContext, *args: Any, **kwargs: Any) -> _Step:
+    def wrapper(self: StepContext, *args: Any, dense_fallback: bool = True, **kwargs: Any) -> _Step:
+        # dense_fallback=False: the caller has a cheaper next attempt (e.g. the evaluation without C3)
         st = retried(self, args, kwargs)
         sparse = self.B.sparsity
-        if st.ok or sparse is None or self.B.dense or not sparse.dense_fallback or st.cause not in DENSE_CAUSES:
+        if st.ok or not dense_fallback or sparse is None or self.B.dense or not sparse.dense_fallback or \
+                st.cause not in DENSE_CAUSES:
             return st
         # the clique restriction of the decision polynomials can make a feasible program infeasible
         self.B.dense = True

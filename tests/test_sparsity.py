@@ -230,6 +230,9 @@ def test_auto_falls_back_to_dense_when_the_sparse_step_is_infeasible(tmp_path: P
     assert st.ok and seen[0] and not seen[-1]
     notes = ctx.B.take_notes()
     assert any("solved dense instead" in n for n in notes)
+    # a caller with a cheaper next attempt (the evaluation without C3) opts out: the sparse failure stands
+    seen.clear()
+    assert not Steps().step(dense_fallback=False).ok and seen and all(seen)
     # correlative: no fallback, the failure stands
     path.write_text(_duffing(6, "correlative"))
     ctx = StepContext(load_problem(path))

@@ -106,7 +106,7 @@ class EvaluationStep(StepContext):
         """E(u, h) with C3; when C3 makes it fail, without C3 (and say so).
 
         With ``sparsity: auto`` a failed C3-constrained sparse program is not re-solved dense: the evaluation
-        without C3 comes next (a dense re-solve per candidate made auto slower than dense on the Duffing chain).
+        without C3 comes next, and it has its own dense fallback.
         """
         droppable = V_prev is not None and self.o.monotone != "off"
         st = self.evaluate(u, h, V_prev, allow_delta, h_prev=h_prev, dense_fallback=not droppable)

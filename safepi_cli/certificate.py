@@ -238,6 +238,11 @@ class C7InputBound(Certificate):
     def name(j: int, side: str) -> str:
         return f"C7_{j}_{side}"
 
+    @staticmethod
+    def statement(u: str, side: str, lo: float, hi: float) -> str:
+        """What one side proves, for input ``u``: ``u(x) <= hi`` (or ``>= lo``) on ``{h >= 0}``."""
+        return f"{u}(x) <= {hi:g} on {{h >= 0}}" if side == "hi" else f"{u}(x) >= {lo:g} on {{h >= 0}}"
+
 
 KINDS: dict[str, type[Certificate]] = {
     c.kind: c for c in (C1Value, C2Performance, C3Improvement, C4Invariance, C5Avoidance, C6Containment,

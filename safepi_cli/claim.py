@@ -152,8 +152,7 @@ def _c7(problem: Problem, B: Any, h: Poly, u: list[Poly]) -> tuple[list[CertReco
         top += top % 2
         for side in C7InputBound.SIDES:
             cname = C7InputBound.name(j, side)
-            name = problem.inputs[j]
-            text = f"{name}(x) <= {hi:g} on {{h >= 0}}" if side == "hi" else f"{name}(x) >= {lo:g} on {{h >= 0}}"
+            text = C7InputBound.statement(problem.inputs[j], side, lo, hi)
             prog = SOSProgram(problem.states)
             s = B.sos_mult(prog, B.mdeg(top, h.degree()), f"{cname}_s")
             expr = ((-uj + hi) if side == "hi" else (uj - lo)) - s * h

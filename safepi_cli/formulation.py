@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .certificate import CertRecord, generators
+from .certificate import C7InputBound, CertRecord, generators
 from .facial import STAGES
 from .poly import Poly, lie_derivative, moment_vector, monomials_of_degree, quadratic_form
 from .sos import AffinePoly, GramRecord, LinForm, SOSProgram, SOSResult, gram_poly
@@ -240,8 +240,6 @@ class _Builder:
         ``fixed``: the multipliers s (by constraint name) are fixed, as in the h step (h is a variable there);
         otherwise they are variables (h fixed).  Returns (constraint name, input, side, fixed Gram or None).
         """
-        from .certificate import C7InputBound
-
         out = []
         for j, lo, hi in self.P.bounded_inputs():
             uj = _lift(u[j])
@@ -267,9 +265,7 @@ class _Builder:
         recs = []
         for cname, j, side, g in c7:
             lo, hi = self.P.input_bounds[self.P.inputs[j]]
-            u = self.P.inputs[j]
-            claim = (f"{u}(x) <= {hi:g} on {{h >= 0}} under {u_desc}" if side == "hi"
-                     else f"{u}(x) >= {lo:g} on {{h >= 0}} under {u_desc}")
+            claim = f"{C7InputBound.statement(self.P.inputs[j], side, lo, hi)} under {u_desc}"
             data = {"input": j, "side": side}
             if g is None:
                 recs.append(self.record("C7", cname, claim, res, cname, {"s": f"{cname}_s"}, data))

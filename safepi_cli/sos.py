@@ -224,16 +224,6 @@ class _SOSConstraint:
 # ---------------------------------------------------------------- linear forms and the program
 
 
-def _tri_index(k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Upper-triangle (i <= j) entries in column-major order: Clarabel's PSDTriangleCone layout."""
-    return structure.tri_index(k)
-
-
-def _sym_map(k: int, off_diagonal: float) -> sp.csr_matrix:
-    """``vec(Q) = T t`` for a symmetric Q from its upper triangle t (column-major), off-diagonals times a factor."""
-    return structure.sym_map(k, off_diagonal)
-
-
 @dataclass(frozen=True)
 class _Layout:
     """Where each decision block lives in the solver's vector x.
@@ -560,7 +550,7 @@ class SOSProgram:
             cones.append(("psd", k))
         for mat in self._psd:
             k = len(mat)
-            r, c = _tri_index(k)
+            r, c = structure.tri_index(k)
             scale = structure.tri_scale(k)
             entries = LinForm.stack([(mat[i][j] + mat[j][i]) * (0.5 * s) for i, j, s in zip(r, c, scale)])
             entries = self._shift(entries, layout, mflat)
